@@ -1,0 +1,18 @@
+"""Shared fixtures. The real R2N2 sample lives in ../shared beside the checkout (as in CI)."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import pytest
+
+REPO = Path(__file__).resolve().parents[1]
+SAMPLE_ROOT = REPO.parent / "shared" / "data" / "shapenet-r2n2-sample"
+
+
+@pytest.fixture(scope="session")
+def sample_root() -> Path:
+    """Root of the two real ShapeNet-R2N2 objects (bench, chair)."""
+    if not (SAMPLE_ROOT / "ShapeNet.json").is_file():
+        pytest.fail(f"real R2N2 sample not found at {SAMPLE_ROOT}; CI keeps ../shared beside the checkout")
+    return SAMPLE_ROOT
