@@ -24,6 +24,10 @@ test: setup
 demo: setup
 	$(PY) -m volt3d.cli demo --out $(DEMO_DIR)
 
+# The paper reproduction on the procedural benchmark (resumable; finished runs are skipped).
+paper: setup
+	$(PY) -m volt3d.cli paper --out runs/paper --results results/paper
+
 lint: setup
 	$(PY) -m ruff check .
 

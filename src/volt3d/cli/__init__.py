@@ -12,7 +12,7 @@ import importlib
 import sys
 
 # Modules that add subcommands; each has register(subparsers).
-_COMMAND_MODULES = ("data", "engine", "inference")
+_COMMAND_MODULES = ("data", "engine", "inference", "paper")
 
 
 def build_parser() -> argparse.ArgumentParser:

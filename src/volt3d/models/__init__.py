@@ -1,5 +1,7 @@
 """Models of the paper and its baselines. Importing this package registers them all."""
 
+from volt3d.models import volt  # noqa: F401  (registers volt, evolt, volt_plus)
+from volt3d.models.baselines import attsets, pix2vox, r2n2  # noqa: F401  (register the baselines)
 from volt3d.models.registry import create_model, list_models, register_model
 
 __all__ = ["create_model", "list_models", "register_model"]

@@ -1,0 +1,328 @@
+"""Checkpoints that load without the code that wrote them changing: safetensors + JSON, no pickles.
+
+A checkpoint is a directory holding
+
+- ``model.safetensors``: the model's state dict;
+- ``meta.json``: ``{"format", "format_version", "volt3d_version", "model": {"name", "preset",
+  "overrides"}, "input_size", "threshold", "threshold_source", "preprocess", "step", "epoch",
+  "metrics", "config"}``: everything needed to rebuild the model and its preprocessing;
+- for resumable checkpoints, ``training_state.safetensors`` (optimiser moments, RNG states) and
+  ``training_state.json`` (optimiser hyper-parameters, loop position, RNG scalars).
+
+A ``NAME.safetensors`` file with ``NAME.json`` beside it is read the same way. A run directory
+(``RUN/checkpoints/best``) may be given for its best checkpoint. A legacy ``.pth`` is read only
+through ``torch.load(weights_only=True)``, which refuses any pickle that would run code.
+
+Every write is atomic: each file goes to a temporary name, is fsynced and renamed; a directory
+is written whole under a temporary name and swapped in, so a crash leaves the old checkpoint or
+the new one, never a mix (a crash in the middle of the swap leaves ``NAME.old``, which is read).
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import random
+import shutil
+import tempfile
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import safetensors
+import safetensors.torch
+import torch
+import torch.nn as nn
+
+import volt3d
+
+FORMAT = "volt3d-checkpoint"
+FORMAT_VERSION = 1
+WEIGHTS, META = "model.safetensors", "meta.json"
+STATE_TENSORS, STATE_JSON = "training_state.safetensors", "training_state.json"
+
+
+def _fsync_dir(path: Path) -> None:
+    try:
+        fd = os.open(path, os.O_RDONLY)
+    except OSError:
+        return
+    try:
+        os.fsync(fd)
+    except OSError:
+        pass
+    finally:
+        os.close(fd)
+
+
+def atomic_write_bytes(path: str | Path, data: bytes) -> Path:
+    """Write ``data`` to ``path`` through a temporary file in the same directory, fsync, rename."""
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
+    try:
+        with os.fdopen(fd, "wb") as f:
+            f.write(data)
+            f.flush()
+            os.fsync(f.fileno())
+        os.replace(tmp, path)
+    except BaseException:
+        Path(tmp).unlink(missing_ok=True)
+        raise
+    _fsync_dir(path.parent)
+    return path
+
+
+def atomic_write_json(path: str | Path, obj: Any) -> Path:
+    return atomic_write_bytes(path, (json.dumps(obj, indent=2, sort_keys=False) + "\n").encode())
+
+
+def _cpu_tensors(state: dict[str, torch.Tensor]) -> dict[str, torch.Tensor]:
+    # Clone: safetensors refuses tensors sharing storage (tied weights); load_state_dict re-ties them.
+    return {k: v.detach().to("cpu").contiguous().clone() for k, v in state.items()}
+
+
+def unwrap(model: nn.Module) -> nn.Module:
+    """The plain module inside DistributedDataParallel and/or torch.compile wrappers."""
+    while True:
+        if hasattr(model, "module") and isinstance(model.module, nn.Module):
+            model = model.module
+        elif hasattr(model, "_orig_mod"):
+            model = model._orig_mod
+        else:
+            return model
+
+
+def model_meta(model: nn.Module, **fields: Any) -> dict[str, Any]:
+    """The meta dict of ``model`` (built by ``create_model``) with ``fields`` (step, epoch, ...) added."""
+    model = unwrap(model)
+    spec = getattr(model, "volt3d_spec", None)
+    if spec is None:
+        raise ValueError(f"{type(model).__name__} has no volt3d_spec: build it with "
+                         "volt3d.models.create_model so that the checkpoint can rebuild it")
+    meta = {"format": FORMAT, "format_version": FORMAT_VERSION, "volt3d_version": volt3d.__version__,
+            "model": spec, "input_size": getattr(model, "input_size", None), "threshold": 0.3,
+            "threshold_source": "default", "preprocess": {}, "step": 0, "epoch": 0, "metrics": {}}
+    meta.update(fields)
+    return meta
+
+
+# ---- optimiser and RNG state as tensors + JSON ----------------------------------------------------
+
+def _optimizer_state(optimizer: torch.optim.Optimizer) -> tuple[dict[str, torch.Tensor], dict]:
+    sd = optimizer.state_dict()
+    tensors, scalars = {}, {}
+    for pid, st in sd["state"].items():
+        for k, v in st.items():
+            if isinstance(v, torch.Tensor):
+                tensors[f"optim/{pid}/{k}"] = v
+            else:
+                scalars[f"{pid}/{k}"] = v
+    return tensors, {"param_groups": sd["param_groups"], "scalars": scalars}
+
+
+def _load_optimizer_state(optimizer: torch.optim.Optimizer, tensors: dict, js: dict) -> None:
+    state: dict[int, dict[str, Any]] = {}
+    for key, v in tensors.items():
+        if key.startswith("optim/"):
+            _, pid, k = key.split("/", 2)
+            state.setdefault(int(pid), {})[k] = v
+    for key, v in js["scalars"].items():
+        pid, k = key.split("/", 1)
+        state.setdefault(int(pid), {})[k] = v
+    optimizer.load_state_dict({"state": state, "param_groups": js["param_groups"]})
+
+
+def capture_rng() -> tuple[dict[str, torch.Tensor], dict]:
+    """The RNG states of torch (CPU and CUDA), numpy's global generator and Python's ``random``."""
+    np_state = np.random.get_state()
+    py_state = random.getstate()
+    tensors = {"rng/torch": torch.get_rng_state(),
+               "rng/numpy": torch.from_numpy(np.asarray(np_state[1], dtype=np.int64)),
+               "rng/python": torch.tensor(py_state[1], dtype=torch.int64)}
+    if torch.cuda.is_available() and torch.cuda.is_initialized():
+        tensors["rng/cuda"] = torch.cuda.get_rng_state()
+    scalars = {"numpy": [np_state[0], int(np_state[2]), int(np_state[3]), float(np_state[4])],
+               "python": [py_state[0], py_state[2]]}
+    return tensors, scalars
+
+
+def restore_rng(tensors: dict[str, torch.Tensor], scalars: dict) -> None:
+    """Inverse of :func:`capture_rng`."""
+    torch.set_rng_state(tensors["rng/torch"])
+    if "rng/cuda" in tensors and torch.cuda.is_available():
+        torch.cuda.set_rng_state(tensors["rng/cuda"])
+    name, pos, has_gauss, cached = scalars["numpy"]
+    np.random.set_state((name, tensors["rng/numpy"].numpy().astype(np.uint32), pos, has_gauss, cached))
+    version, gauss_next = scalars["python"]
+    random.setstate((version, tuple(int(x) for x in tensors["rng/python"].tolist()), gauss_next))
+
+
+# ---- save -------------------------------------------------------------------------------------------
+
+def save_checkpoint(path: str | Path, model: nn.Module, meta: dict[str, Any], *,
+                    optimizer: torch.optim.Optimizer | None = None,
+                    train_state: dict[str, Any] | None = None) -> Path:
+    """Write the checkpoint directory ``path`` atomically.
+
+    ``meta`` is completed by :func:`model_meta`; with ``optimizer`` and/or ``train_state`` (JSON
+    loop state: step, epoch, batch position, ...), the optimiser and the RNG states are saved too,
+    so that :func:`load_training_state` resumes exactly.
+    """
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    meta = model_meta(model, **meta)
+    tmp = Path(tempfile.mkdtemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent))
+    try:
+        atomic_write_bytes(tmp / WEIGHTS, safetensors.torch.save(_cpu_tensors(unwrap(model).state_dict())))
+        if optimizer is not None or train_state is not None:
+            tensors, rng_scalars = capture_rng()
+            js: dict[str, Any] = {"loop": train_state or {}, "rng": rng_scalars, "optimizer": None}
+            if optimizer is not None:
+                opt_tensors, js["optimizer"] = _optimizer_state(optimizer)
+                tensors.update(opt_tensors)
+            atomic_write_bytes(tmp / STATE_TENSORS, safetensors.torch.save(_cpu_tensors(tensors)))
+            atomic_write_json(tmp / STATE_JSON, js)
+        atomic_write_json(tmp / META, meta)
+        old = path.with_name(path.name + ".old")
+        if old.exists():
+            shutil.rmtree(old)
+        if path.exists():
+            os.replace(path, old)
+        os.replace(tmp, path)
+        _fsync_dir(path.parent)
+        if old.exists():
+            shutil.rmtree(old)
+    except BaseException:
+        shutil.rmtree(tmp, ignore_errors=True)
+        raise
+    return path
+
+
+def update_meta(path: str | Path, **changes: Any) -> dict[str, Any]:
+    """Atomically update keys of a checkpoint's meta.json (e.g. the threshold chosen on val)."""
+    _, meta_path = resolve(path)
+    meta = json.loads(meta_path.read_text())
+    meta.update(changes)
+    atomic_write_json(meta_path, meta)
+    return meta
+
+
+# ---- load -------------------------------------------------------------------------------------------
+
+def resolve(path: str | Path) -> tuple[Path, Path]:
+    """``(weights file, meta file)`` of a checkpoint directory, ``.safetensors``/``.pth`` file or run
+    directory; ``FileNotFoundError`` naming what was looked for."""
+    path = Path(path)
+    candidates = [path, path.with_name(path.name + ".old"), path / "checkpoints" / "best",
+                  path / "checkpoints" / "last"]
+    for p in candidates:
+        if (p / WEIGHTS).is_file() and (p / META).is_file():
+            return p / WEIGHTS, p / META
+    if path.is_file() and path.suffix in (".safetensors", ".pth", ".pt"):
+        return path, path.with_suffix(".json")
+    raise FileNotFoundError(f"no checkpoint at {path}: expected a directory with {WEIGHTS} and {META}, a run "
+                            "directory with checkpoints/best, or a .safetensors file with a .json beside it")
+
+
+def load_meta(path: str | Path) -> dict[str, Any]:
+    """The meta dict of a checkpoint, checked for format and version."""
+    weights, meta_path = resolve(path)
+    if not meta_path.is_file():
+        if weights.suffix in (".pth", ".pt"):
+            return {}
+        raise FileNotFoundError(f"checkpoint {weights}: its meta file {meta_path} is missing")
+    try:
+        meta = json.loads(meta_path.read_text())
+    except json.JSONDecodeError as e:
+        raise ValueError(f"checkpoint meta {meta_path} is not valid JSON: {e}") from e
+    if not isinstance(meta, dict) or "model" not in meta:
+        raise ValueError(f"checkpoint meta {meta_path}: expected a JSON object with key 'model' "
+                         "({name, preset, overrides}); this is not a volt3d checkpoint")
+    version = meta.get("format_version", 1)
+    if meta.get("format", FORMAT) != FORMAT or version > FORMAT_VERSION:
+        raise ValueError(f"checkpoint {meta_path} has format {meta.get('format')!r} v{version} "
+                         f"(written by volt3d {meta.get('volt3d_version', '?')}); this volt3d "
+                         f"{volt3d.__version__} reads {FORMAT!r} up to v{FORMAT_VERSION}")
+    return meta
+
+
+def _read_weights(weights: Path, map_location) -> tuple[dict[str, torch.Tensor], dict | None]:
+    if weights.suffix in (".pth", ".pt"):
+        try:
+            obj = torch.load(weights, map_location=map_location, weights_only=True)
+        except Exception as e:
+            raise ValueError(f"refused to load {weights}: torch.load(weights_only=True) rejected it, so it "
+                             f"holds more than tensors and plain containers (it may run code): {e}") from e
+        if isinstance(obj, dict) and isinstance(obj.get("state_dict"), dict):
+            return obj["state_dict"], obj.get("meta")
+        if isinstance(obj, dict) and all(isinstance(v, torch.Tensor) for v in obj.values()):
+            return obj, None
+        raise ValueError(f"{weights}: expected a state dict or {{'state_dict': ..., 'meta': ...}}")
+    try:
+        return safetensors.torch.load_file(weights, device=str(map_location)), None
+    except (safetensors.SafetensorError, OSError, ValueError) as e:
+        raise ValueError(f"{weights} is not a readable safetensors file: {e}") from e
+
+
+def _describe(spec: dict) -> str:
+    extra = f" with overrides {spec.get('overrides')}" if spec.get("overrides") else ""
+    return f"{spec.get('name')!r} preset {spec.get('preset')!r}{extra}"
+
+
+def load_model(path: str | Path, map_location: str | torch.device = "cpu") -> tuple[nn.Module, dict]:
+    """Rebuild the model of a checkpoint with ``create_model`` and load its weights: ``(model, meta)``.
+
+    The model is returned in eval mode. Errors name the file and say what was expected: a missing
+    checkpoint, a model name this volt3d does not register, a newer format, weights of another
+    model (missing/unexpected keys or shapes), a pickle that is not plain tensors.
+    """
+    from volt3d.models import create_model, list_models
+
+    weights, meta_path = resolve(path)
+    meta = load_meta(path)
+    state, pth_meta = _read_weights(weights, map_location)
+    meta = meta or pth_meta
+    if not meta:
+        raise FileNotFoundError(f"{weights}: no meta ({meta_path} missing, none inside the file); "
+                                "cannot tell which model to build")
+    spec = meta["model"]
+    if spec.get("name") not in list_models():
+        raise ValueError(f"checkpoint {weights} is for model {spec.get('name')!r}, which this volt3d "
+                         f"does not register; registered models: {', '.join(list_models())}")
+    model = create_model(spec["name"], spec.get("preset", "small"), **spec.get("overrides", {}))
+    own = model.state_dict()
+    missing = sorted(set(own) - set(state))
+    unexpected = sorted(set(state) - set(own))
+    shapes = [f"{k}: checkpoint {tuple(state[k].shape)} vs model {tuple(own[k].shape)}"
+              for k in own if k in state and state[k].shape != own[k].shape]
+    if missing or unexpected or shapes:
+        raise ValueError(f"checkpoint {weights} does not fit model {_describe(spec)} (a checkpoint of "
+                         f"another model or version?): {len(missing)} missing keys {missing[:3]}, "
+                         f"{len(unexpected)} unexpected keys {unexpected[:3]}, "
+                         f"{len(shapes)} shape mismatches {shapes[:3]}")
+    model.load_state_dict(state)
+    model.to(map_location).eval()
+    return model, meta
+
+
+def load_training_state(path: str | Path, model: nn.Module, optimizer: torch.optim.Optimizer | None = None,
+                        map_location: str | torch.device = "cpu") -> dict[str, Any]:
+    """Restore weights, optimiser and RNG states from a resumable checkpoint; return the loop state."""
+    path = Path(path)
+    if not (path / STATE_JSON).is_file() and path.with_name(path.name + ".old").is_dir():
+        path = path.with_name(path.name + ".old")
+    if not (path / STATE_JSON).is_file():
+        raise FileNotFoundError(f"no training state in {path}: expected {STATE_JSON} and {STATE_TENSORS} "
+                                "(written for the 'last' checkpoint of a run)")
+    weights, _ = resolve(path)
+    state, _ = _read_weights(weights, map_location)
+    unwrap(model).load_state_dict(state)
+    tensors = safetensors.torch.load_file(path / STATE_TENSORS, device="cpu")
+    js = json.loads((path / STATE_JSON).read_text())
+    if optimizer is not None:
+        if js["optimizer"] is None:
+            raise ValueError(f"{path / STATE_JSON} holds no optimiser state")
+        _load_optimizer_state(optimizer, tensors, js["optimizer"])
+    restore_rng(tensors, js["rng"])
+    return js["loop"]

@@ -1,0 +1,301 @@
+"""``volt3d train | evaluate | analyze | report | demo``: argument parsing only; each calls the library."""
+
+from __future__ import annotations
+
+import argparse
+import json
+import shlex
+import time
+from pathlib import Path
+
+from volt3d.engine import EVAL_VIEWS
+
+TRAIN_EPILOG = """\
+Configuration, in order: the training preset named by --preset (small | paper), the run's saved
+config.json when resuming, --config FILE.yaml, the flags above, then KEY=VALUE overrides (values
+parsed as YAML). Dotted keys reach into mappings: model_overrides.enc_layers=6,
+preprocess.horizontal_flip=false.
+Keys: see volt3d.config.TrainConfig, e.g. batch_size lr weight_decay warmup_steps schedule grad_clip
+grad_accum n_views n_views_range=[1,8] val_views val_every bf16 channels_last compile num_workers seed.
+Under torchrun (torchrun --nproc_per_node N -m volt3d.cli train ...) the run uses DDP.
+"""
+
+
+def _views(text: str) -> list[int]:
+    try:
+        views = [int(v) for v in text.split(",") if v.strip()]
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected view counts like 1,2,24, found {text!r}") from None
+    if not views or min(views) < 1:
+        raise argparse.ArgumentTypeError(f"view counts must be >= 1, found {text!r}")
+    return views
+
+
+def _train_config(args: argparse.Namespace):
+    from volt3d.config import TrainConfig, apply_overrides, load_train_config, train_config
+
+    flags = {"model": args.model, "preset": args.preset, "data_root": args.data, "out_dir": args.out,
+             "split_file": args.split_file, "epochs": args.epochs, "max_steps": args.max_steps,
+             "time_budget_minutes": args.time_budget, "device": args.device}
+    flags = {k: v for k, v in flags.items() if v is not None}
+    saved = Path(args.out) / "config.json"
+    if args.resume and saved.is_file():
+        base = apply_overrides(TrainConfig(), json.loads(saved.read_text()))
+    else:
+        base = None
+        if args.preset is not None:
+            base = train_config(args.preset)
+    cfg = load_train_config(base, args.config, {**flags, **_pairs(args.overrides)})
+    if not cfg.data_root:
+        raise ValueError("no data root: pass --data ROOT (a ShapeNet-R2N2 layout, e.g. written by "
+                         "volt3d data generate)")
+    return cfg
+
+
+def _pairs(items: list[str]) -> dict:
+    import yaml
+
+    out = {}
+    for item in items:
+        if "=" not in item:
+            raise ValueError(f"override {item!r}: expected KEY=VALUE")
+        k, v = item.split("=", 1)
+        out[k.strip()] = yaml.safe_load(v)
+    return out
+
+
+def _command(name: str, args: argparse.Namespace, positional: tuple[str, ...] = ()) -> str:
+    """The command line that reproduces ``args`` (written to the run's command.txt)."""
+    parts = ["volt3d", name]
+    for key, value in vars(args).items():
+        if key in ("func", "command", "debug") or value is None or value is False:
+            continue
+        if key in positional:
+            parts += [str(v) for v in (value if isinstance(value, list) else [value])]
+            continue
+        flag = "--" + key.replace("_", "-")
+        if value is True:
+            parts.append(flag)
+        elif isinstance(value, list):
+            parts += [flag, ",".join(str(v) for v in value)]
+        else:
+            parts += [flag, str(value)]
+    return shlex.join(parts)
+
+
+def cmd_train(args: argparse.Namespace) -> int:
+    from volt3d.engine import train
+
+    cfg = _train_config(args)
+    command = _command("train", args, positional=("overrides",))
+    run = train(cfg, resume=args.resume, command=command)
+    print(f"run directory: {run}")
+    return 0
+
+
+def cmd_evaluate(args: argparse.Namespace) -> int:
+    from volt3d.engine import eval_dir, evaluate
+
+    results = evaluate(args.checkpoint, args.data, split_file=args.split_file, views=args.views, out=args.out,
+                       val_views=args.val_views, batch_size=args.batch_size, num_workers=args.num_workers,
+                       device=args.device, bf16=args.bf16, fscore_max_objects=args.fscore_max_objects,
+                       fscore_workers=args.fscore_workers, progress=not args.quiet)
+    out = args.out or eval_dir(args.checkpoint)
+    print(f"threshold {results['threshold']} (chosen on {results['threshold_source']}); "
+          f"wrote {out}/results.json and results.md")
+    return 0
+
+
+def cmd_analyze(args: argparse.Namespace) -> int:
+    from volt3d.analysis import analyze_checkpoints
+
+    result = analyze_checkpoints(args.checkpoints, args.data, args.out, device=args.device,
+                                 split_file=args.split_file, n_objects=args.objects, n_views=args.views)
+    print(f"wrote {len(result['figures'])} figures and analysis.json to {args.out}")
+    return 0
+
+
+def cmd_report(args: argparse.Namespace) -> int:
+    from volt3d.report import write_report
+
+    out = Path(args.out) if args.out else (Path(args.runs[0]) if len(args.runs) == 1 else Path("report"))
+    print(f"report: {write_report([Path(r) for r in args.runs], out)}")
+    return 0
+
+
+DEMO_TRAIN = {"batch_size": 16, "n_views_range": [2, 8], "val_views": 8, "val_every": 2, "lr": 1e-3,
+              "warmup_steps": 30, "epochs": 1000, "log_every": 5}
+
+
+def run_demo(out: Path, *, per_category: int = 40, minutes: float = 8.0, workers: int = 2, seed: int = 0,
+             views: tuple[int, ...] = EVAL_VIEWS, progress: bool = True, **train_overrides) -> Path:
+    """The demo's steps, each skipped when its output exists (so a rerun resumes): returns report.html."""
+    from volt3d.config import load_train_config
+    from volt3d.data.check import check_dataset
+    from volt3d.data.procedural.generate import generate_dataset
+    from volt3d.engine import eval_dir, evaluate, train
+
+    out.mkdir(parents=True, exist_ok=True)
+    data, run = out / "data", out / "evolt-small"
+    step = _stepper(progress)
+    step(f"1/6 procedural ShapeNet: 13 categories × {per_category} objects in {data}")
+    generate_dataset(data, per_category=per_category, seed=seed, workers=workers, progress=progress)
+    problems = check_dataset(data)
+    if problems:
+        raise RuntimeError(f"generated dataset {data} has {len(problems)} problems, e.g. "
+                           + "; ".join(problems[:5]))
+    step(f"2/6 train EVolT-small for {minutes:g} min -> {run}")
+    cfg = load_train_config(None, None, {"model": "evolt", "preset": "small", "data_root": str(data),
+                                         "out_dir": str(run), "time_budget_minutes": minutes, "seed": seed,
+                                         "num_workers": workers, "progress": progress,
+                                         **DEMO_TRAIN, **train_overrides})
+    train(cfg, resume=True, command=f"volt3d demo --out {shlex.quote(str(out))}")
+    best = run / "checkpoints" / "best"
+    results = eval_dir(best) / "results.json"
+    step(f"3/6 evaluate at {','.join(map(str, views))} views -> {results}")
+    if not results.is_file():
+        evaluate(best, data, views=views, num_workers=workers, fscore_workers=workers, progress=progress)
+    step(f"4/6 analyze -> {run / 'analysis'}")
+    if not (run / "analysis" / "analysis.json").is_file():
+        from volt3d.analysis import analyze_checkpoints
+
+        analyze_checkpoints([best], data, run / "analysis", n_views=max(views))
+    step("5/6 export one test reconstruction")
+    _export_example(best, data, run, max(views))
+    step("6/6 report")
+    from volt3d.report import write_report
+
+    return write_report([run], out)
+
+
+def _stepper(progress: bool):
+    start = time.perf_counter()
+
+    def step(msg: str) -> None:
+        if progress:
+            print(f"[{(time.perf_counter() - start) / 60:5.1f} min] {msg}", flush=True)
+    return step
+
+
+def _export_example(checkpoint: Path, data: Path, run: Path, n_views: int) -> Path:
+    """The first test object's reconstruction from its first ``n_views`` renders: a .glb mesh (via
+    ``volt3d.inference``) and the probabilities as .npy."""
+    import numpy as np
+
+    from volt3d.data.r2n2 import load_split, rendering_dir, rendering_names, split_items
+
+    t, m = split_items(load_split(data / "ShapeNet.json"), "test")[0]
+    d = rendering_dir(data, t, m)
+    images = [d / n for n in rendering_names(d)[:n_views]]
+    from volt3d import inference
+
+    model = inference.load(checkpoint)
+    grid = model.reconstruct(images)
+    np.save(run / f"reconstruction_{t}_{m}.npy", grid)
+    path = run / f"reconstruction_{t}_{m}.glb"
+    inference.save(grid, path, threshold=model.threshold)
+    print(f"reconstruction of test object {t}/{m} from {len(images)} views: {path}")
+    return path
+
+
+def cmd_demo(args: argparse.Namespace) -> int:
+    t = time.perf_counter()
+    report = run_demo(Path(args.out), per_category=args.per_category, minutes=args.minutes,
+                      workers=args.workers, seed=args.seed, views=args.views)
+    print(f"demo finished in {(time.perf_counter() - t) / 60:.1f} min; report: {report}")
+    return 0
+
+
+DESCRIPTIONS = {
+    "train": ("train a registered model on a ShapeNet-R2N2-layout root",
+              "Train a model (volt, evolt, volt_plus, pix2vox_*, r2n2, attsets). Writes RUN/config.json, "
+              "config.yaml, command.txt, metrics.jsonl, tensorboard/, checkpoints/best (by val IoU) and "
+              "checkpoints/last (with optimiser and RNG state, for --resume)."),
+    "evaluate": ("the field's protocol: threshold on val, IoU and F-Score@1%% on test",
+                 "Choose the threshold on val (the argmax of mean val IoU over 0.2, 0.3, 0.4, 0.5), apply "
+                 "it to test with the first M renderings of each object for each M in --views: IoU "
+                 "(sample-weighted and class mean), the max over thresholds (labelled: it peeks at test), "
+                 "F-Score@1%, per category. Writes results.json and results.md; stores the threshold in "
+                 "the checkpoint."),
+    "analyze": ("view divergence, attention maps, IoU vs views, qualitative figure",
+                "For one or more checkpoints (e.g. VolT and EVolT side by side): divergence D per encoder "
+                "layer over random test objects (Fig. 5), its KDE (supplement), attention heatmaps (Fig. 4), "
+                "IoU and F-score vs views (from each run's evaluation), a qualitative figure; PNGs and "
+                "analysis.json."),
+    "report": ("report.html and report.md of one or more runs",
+               "Tables (from each run's evaluation), figures (RUN/analysis), training curves, the configs "
+               "and the commands of the runs, in one self-contained HTML file and a Markdown file."),
+    "demo": ("the whole job on a procedural dataset (what `make demo` runs)",
+             "Generate a procedural ShapeNet (13 categories), check it, train EVolT-small for a fixed time, "
+             "evaluate at 1..24 views, analyze, export one test reconstruction, write the report. Steps "
+             "already done are skipped, so a rerun resumes."),
+}
+
+
+def register(subparsers: argparse._SubParsersAction) -> None:
+    """Add ``train``, ``evaluate``, ``analyze``, ``report`` and ``demo``."""
+
+    def parser(name: str, func, **kw) -> argparse.ArgumentParser:
+        short, long = DESCRIPTIONS[name]
+        p = subparsers.add_parser(name, help=short, description=long, **kw)
+        p.add_argument("--debug", action="store_true", help="show the traceback of an error")
+        p.set_defaults(func=func)
+        return p
+
+    p = parser("train", cmd_train, epilog=TRAIN_EPILOG, formatter_class=argparse.RawDescriptionHelpFormatter)
+    p.add_argument("--model", default=None, help="registered model name (default evolt)")
+    p.add_argument("--preset", default=None, choices=("small", "paper"),
+                   help="model and training preset (default small)")
+    p.add_argument("--data", default=None, metavar="ROOT",
+                   help="dataset root holding ShapeNetRendering/ and ShapeNetVox32/")
+    p.add_argument("--split-file", default=None, metavar="JSON",
+                   help="ShapeNet.json-format split (default ROOT/ShapeNet.json, else the standard split)")
+    p.add_argument("--out", required=True, metavar="RUN", help="run directory, e.g. runs/evolt-small")
+    p.add_argument("--epochs", type=int, default=None, metavar="E")
+    p.add_argument("--max-steps", type=int, default=None, metavar="S", help="stop after S optimiser steps")
+    p.add_argument("--time-budget", type=float, default=None, metavar="MINUTES",
+                   help="stop cleanly after MINUTES (the LR schedule follows the budget), then validate")
+    p.add_argument("--config", default=None, metavar="FILE.yaml", help="YAML mapping of TrainConfig keys")
+    p.add_argument("--resume", action="store_true", help="continue exactly from RUN/checkpoints/last")
+    p.add_argument("--device", default=None, help="auto (default), cpu, cuda or cuda:K")
+    p.add_argument("overrides", nargs="*", metavar="KEY=VALUE", help="TrainConfig overrides (see below)")
+
+    p = parser("evaluate", cmd_evaluate)
+    p.add_argument("--checkpoint", required=True, metavar="CKPT",
+                   help="checkpoint directory, or a run directory (its checkpoints/best)")
+    p.add_argument("--data", required=True, metavar="ROOT", help="dataset root")
+    p.add_argument("--split-file", default=None, metavar="JSON", help="default ROOT/ShapeNet.json")
+    p.add_argument("--views", type=_views, default=list(EVAL_VIEWS), metavar="1,2,...",
+                   help=f"view counts (default {','.join(map(str, EVAL_VIEWS))})")
+    p.add_argument("--val-views", type=int, default=None, help="views for the val threshold (default max)")
+    p.add_argument("--out", default=None, metavar="DIR", help="output directory (default RUN/eval)")
+    p.add_argument("--batch-size", type=int, default=8)
+    p.add_argument("--num-workers", type=int, default=2, help="DataLoader workers (default 2)")
+    p.add_argument("--fscore-workers", type=int, default=2, help="processes computing F-scores (default 2)")
+    p.add_argument("--fscore-max-objects", type=int, default=None, metavar="N",
+                   help="F-score on the first N test objects only (recorded as fscore_n)")
+    p.add_argument("--device", default="auto", help="auto (default), cpu, cuda or cuda:K")
+    p.add_argument("--bf16", action="store_true", help="bf16 autocast")
+    p.add_argument("--quiet", action="store_true", help="no progress bars")
+
+    p = parser("analyze", cmd_analyze)
+    p.add_argument("checkpoints", nargs="+", metavar="CKPT", help="checkpoints or run directories")
+    p.add_argument("--data", required=True, metavar="ROOT", help="dataset root")
+    p.add_argument("--out", required=True, metavar="DIR", help="output directory for the PNGs and JSON")
+    p.add_argument("--split-file", default=None, metavar="JSON", help="default ROOT/ShapeNet.json")
+    p.add_argument("--objects", type=int, default=100, help="random test objects for D (default 100)")
+    p.add_argument("--views", type=int, default=24, help="views per object (default 24)")
+    p.add_argument("--device", default="cpu", help="cpu (default) or cuda")
+
+    p = parser("report", cmd_report)
+    p.add_argument("runs", nargs="+", metavar="RUN_DIR", help="run directories")
+    p.add_argument("--out", default=None, metavar="DIR", help="default: the run (one run), else ./report")
+
+    p = parser("demo", cmd_demo)
+    p.add_argument("--out", default="runs/demo", metavar="DIR", help="default runs/demo")
+    p.add_argument("--per-category", type=int, default=40, help="objects per category (default 40)")
+    p.add_argument("--minutes", type=float, default=8.0, help="training time budget (default 8)")
+    p.add_argument("--workers", type=int, default=2, help="processes for generation and loading (default 2)")
+    p.add_argument("--views", type=_views, default=list(EVAL_VIEWS), metavar="1,2,...",
+                   help="evaluation view counts")
+    p.add_argument("--seed", type=int, default=0)

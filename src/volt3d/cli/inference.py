@@ -1,0 +1,122 @@
+"""``volt3d reconstruct`` (own images -> .glb/.obj/.ply/.binvox/.npy) and ``volt3d app`` (web page)."""
+
+from __future__ import annotations
+
+import argparse
+import sys
+from pathlib import Path
+
+RECONSTRUCT_HELP = """\
+Reconstruct one object from 1 to --max-views images of it (any size; PNG, JPEG, WebP, ...).
+
+Each image is masked (its alpha channel; else --mask; else estimated from the image border,
+which works for a plain background and warns when it does not look plain), cropped to the object
+with a margin and padded square so the object is framed as in the ShapeNet-R2N2 renders, then
+preprocessed as the checkpoint's test images were. The output format follows the extension of
+--out: .glb .obj .ply (a watertight mesh in the unit cube, +Y up), .binvox (occupancy > T),
+.npy (the (32, 32, 32) occupancy probabilities, indexed [x, y, z]).
+
+example:
+  volt3d reconstruct --checkpoint runs/demo/evolt-small photo1.jpg photo2.jpg --out chair.glb
+"""
+
+APP_HELP = """\
+Serve a web page (Gradio) on which images are uploaded, reconstructed and shown in a 3D viewer,
+with the views as the model saw them and downloads (.glb, .obj, .binvox). Runs offline:
+no analytics, no share link; files are written only to a temporary directory of its own.
+
+example:
+  volt3d app --checkpoint runs/demo/evolt-small --data-root runs/demo/data
+"""
+
+
+def register(subparsers: argparse._SubParsersAction) -> None:
+    from volt3d.images import MAX_FILE_BYTES, MAX_PIXELS
+    from volt3d.inference import FORMATS, MAX_VIEWS, METHODS
+
+    raw = argparse.RawDescriptionHelpFormatter
+    p = subparsers.add_parser("reconstruct", help="reconstruct an object from your own images",
+                              description=RECONSTRUCT_HELP, formatter_class=raw)
+    p.add_argument("images", nargs="+", metavar="IMG", help="images of one object (1 to --max-views)")
+    p.add_argument("--checkpoint", required=True, metavar="CKPT",
+                   help="checkpoint directory (model.safetensors + meta.json), run directory or .safetensors")
+    p.add_argument("--out", required=True, metavar="OBJECT", help=f"output file: {' '.join(FORMATS)}")
+    p.add_argument("--threshold", type=float, default=None, metavar="T",
+                   help="occupancy threshold for meshes and .binvox (default: the checkpoint's, set on val)")
+    p.add_argument("--mask", nargs="+", default=None, metavar="MASK",
+                   help="one mask per image, in order (white = object; same aspect ratio as its image)")
+    p.add_argument("--method", choices=METHODS, default="marching_cubes",
+                   help="meshing: smooth iso-surface (default) or the voxels' cubes")
+    p.add_argument("--smooth", action="store_true", help="Taubin-smooth the mesh")
+    p.add_argument("--framing", choices=("auto", "crop", "keep"), default="auto",
+                   help="crop: frame the object as R2N2 renders are; keep: use the image as framed; "
+                        "auto (default): keep 137x137 RGBA renders, crop everything else")
+    p.add_argument("--save-views", metavar="DIR", default=None,
+                   help="also write the framed 137x137 RGBA views to DIR (to check the masks)")
+    p.add_argument("--device", default="cpu", help="torch device (default cpu)")
+    p.add_argument("--max-views", type=int, default=MAX_VIEWS,
+                   help=f"most images accepted (default {MAX_VIEWS})")
+    p.add_argument("--debug", action="store_true", help="show tracebacks")
+    p.set_defaults(func=run_reconstruct)
+
+    a = subparsers.add_parser("app", help="web page: upload images, see the 3D reconstruction",
+                              description=APP_HELP, formatter_class=raw)
+    a.add_argument("--checkpoint", required=True, metavar="CKPT", help="checkpoint to serve")
+    a.add_argument("--host", default="127.0.0.1",
+                   help="address to listen on (default 127.0.0.1: this machine only)")
+    a.add_argument("--port", type=int, default=7860, help="port (default 7860)")
+    a.add_argument("--data-root", default=None, metavar="DIR",
+                   help="a ShapeNet-R2N2-format root (e.g. the procedural test set) to offer examples from")
+    a.add_argument("--max-images", type=int, default=24, help="most images per reconstruction (default 24)")
+    a.add_argument("--max-megapixels", type=float, default=MAX_PIXELS / 1e6,
+                   help=f"most pixels per image, in millions (default {MAX_PIXELS / 1e6:.0f})")
+    a.add_argument("--max-file-mb", type=float, default=MAX_FILE_BYTES / 2**20,
+                   help=f"largest file per image, MiB (default {MAX_FILE_BYTES / 2**20:.0f})")
+    a.add_argument("--device", default="cpu", help="torch device (default cpu)")
+    a.add_argument("--debug", action="store_true", help="show tracebacks")
+    a.set_defaults(func=run_app)
+
+
+def run_reconstruct(args: argparse.Namespace) -> int:
+    from volt3d.inference import check_output_path, load, prepare_views, save
+
+    out = check_output_path(args.out)  # before any work: a typo in --out fails at once
+    if args.mask is not None and len(args.mask) != len(args.images):
+        raise ValueError(f"{len(args.mask)} masks for {len(args.images)} images: "
+                         "give one --mask per image, in order")
+    if args.threshold is not None and not 0 < args.threshold < 1:
+        raise ValueError(f"--threshold must be in (0, 1), found {args.threshold}")
+    if not out.parent.is_dir():
+        raise FileNotFoundError(f"output directory {out.parent} does not exist")
+    views = prepare_views(args.images, args.mask, max_views=args.max_views, framing=args.framing, warn=False)
+    for v in views:
+        if v.warning:
+            print(f"warning: {v.warning}", file=sys.stderr)
+        elif v.mask_source == "estimated":
+            print(f"{v.name}: no alpha channel; mask estimated from the plain background "
+                  f"(confidence {v.confidence:.2f})", file=sys.stderr)
+    if args.save_views:
+        from PIL import Image
+
+        folder = Path(args.save_views)
+        folder.mkdir(parents=True, exist_ok=True)
+        for i, v in enumerate(views):
+            Image.fromarray(v.rgba, "RGBA").save(folder / f"{i:02d}_{Path(v.name).stem}.png")
+    model = load(args.checkpoint, device=args.device, max_views=args.max_views)
+    threshold = model.threshold if args.threshold is None else args.threshold
+    grid = model.predict(model.model_input(views))
+    occupied = int((grid > threshold).sum())
+    save(grid, out, threshold=threshold, method=args.method, smooth=args.smooth)
+    print(f"wrote {out} from {len(views)} view(s): {occupied} of {grid.size} voxels above "
+          f"threshold {threshold:g}")
+    return 0
+
+
+def run_app(args: argparse.Namespace) -> int:
+    from volt3d.app import AppLimits, serve
+
+    limits = AppLimits(max_images=args.max_images, max_pixels=int(args.max_megapixels * 1e6),
+                       max_bytes=int(args.max_file_mb * 2**20))
+    serve(args.checkpoint, host=args.host, port=args.port, data_root=args.data_root, limits=limits,
+          device=args.device)
+    return 0

@@ -1,0 +1,198 @@
+"""Write a procedural ShapeNet in the exact on-disk layout of the ShapeNet-R2N2 release.
+
+Layout under ``out_dir``::
+
+    ShapeNetRendering/<taxonomy_id>/<model_id>/rendering/00.png … 23.png, renderings.txt,
+                                                          rendering_metadata.txt
+    ShapeNetVox32/<taxonomy_id>/<model_id>/model.binvox
+    ShapeNet.json                      (split in the format of the standard one: 70/10/20 per category)
+
+Views as in R2N2: azimuth U[0, 360), elevation U[25, 30), in-plane 0, distance ratio U[0.65, 0.95),
+fov 25 (written, as R2N2 writes it; the camera is ``volt3d.data.camera``'s). Numbers are printed as
+the real files print them (12 significant digits; ``0`` and ``25`` as integers).
+
+Reproducible: object ``index`` of category ``tax`` draws its shape and its views from
+``SeedSequence([seed, int(tax), index])``, and its model id is an md5 of the same triple, so the
+same arguments give the same bytes whatever the number of workers or the order of completion.
+Resumable: each object is written into a temporary directory and moved into place (rendering
+first, voxels last), so an object is complete iff its ``model.binvox`` exists; a rerun skips those
+and redoes the rest. One run per ``out_dir`` at a time.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+import multiprocessing as mp
+import os
+import shutil
+from collections.abc import Sequence
+from pathlib import Path
+
+import numpy as np
+from PIL import Image
+
+from volt3d.data.binvox import write_binvox
+from volt3d.data.camera import camera_from_metadata
+
+from .shapes import FAMILIES, build_shape, resolve_category
+from .voxelize import voxelize
+
+VIEWS = 24
+TMP_DIR = ".procedural-tmp"
+SPLIT = (0.7, 0.1, 0.2)
+
+
+def object_seeds(seed: int, taxonomy_id: str, index: int) -> tuple[np.random.Generator, np.random.Generator]:
+    """(shape rng, view rng) of one object: independent streams of SeedSequence([seed, tax, index])."""
+    shape_ss, view_ss = np.random.SeedSequence([seed, int(taxonomy_id), index]).spawn(2)
+    return np.random.default_rng(shape_ss), np.random.default_rng(view_ss)
+
+
+def model_id(seed: int, taxonomy_id: str, index: int) -> str:
+    """A 32-hex-digit id like ShapeNet's, fixed by (seed, category, index)."""
+    return hashlib.md5(f"volt3d-procedural/{seed}/{taxonomy_id}/{index}".encode()).hexdigest()
+
+
+def sample_views(rng: np.random.Generator, views: int = VIEWS) -> np.ndarray:
+    """(views, 5) metadata rows: azimuth, elevation, in-plane rotation, distance ratio, fov (degrees)."""
+    az = rng.uniform(0.0, 360.0, views)
+    el = rng.uniform(25.0, 30.0, views)
+    dr = rng.uniform(0.65, 0.95, views)
+    return np.stack([az, el, np.zeros(views), dr, np.full(views, 25.0)], axis=1)
+
+
+def format_metadata(rows: np.ndarray) -> str:
+    """``rendering_metadata.txt`` text, formatted as the real files (Python 2 ``str`` of floats)."""
+    return "".join(f"{az:.12g} {el:.12g} {int(ip)} {dr:.12g} {int(fov)}\n" for az, el, ip, dr, fov in rows)
+
+
+def _six_digits(v: float) -> float:
+    return float(f"{v:.6g}")
+
+
+def write_object(renderer, out_dir: Path, taxonomy_id: str, index: int, seed: int) -> str:
+    """Generate, render, voxelise and atomically write one object; returns its model id."""
+    mid = model_id(seed, taxonomy_id, index)
+    render_dst = out_dir / "ShapeNetRendering" / taxonomy_id / mid
+    vox_dst = out_dir / "ShapeNetVox32" / taxonomy_id / mid
+    if (vox_dst / "model.binvox").is_file() and (render_dst / "rendering" / "renderings.txt").is_file():
+        return mid
+    shape_rng, view_rng = object_seeds(seed, taxonomy_id, index)
+    shape = build_shape(taxonomy_id, shape_rng)
+    rows = sample_views(view_rng)
+    cameras = [camera_from_metadata(*row) for row in rows]
+    images = renderer.render(shape.mesh(), cameras)
+    occupancy, scale, translate = voxelize(shape)
+
+    tmp = out_dir / TMP_DIR / f"{taxonomy_id}-{mid}"
+    if tmp.exists():
+        shutil.rmtree(tmp)
+    rendering = tmp / "render" / "rendering"
+    rendering.mkdir(parents=True)
+    names = [f"{v:02d}.png" for v in range(len(rows))]
+    for name, image in zip(names, images, strict=True):
+        Image.fromarray(image, mode="RGBA").save(rendering / name, format="PNG", compress_level=1)
+    (rendering / "renderings.txt").write_text("".join(f"{n}\n" for n in names))
+    (rendering / "rendering_metadata.txt").write_text(format_metadata(rows))
+    (tmp / "vox").mkdir()
+    write_binvox(tmp / "vox" / "model.binvox", occupancy, scale=_six_digits(scale),
+                 translate=tuple(_six_digits(t) for t in translate))
+
+    for src, dst in ((tmp / "render", render_dst), (tmp / "vox", vox_dst)):
+        if dst.exists():
+            shutil.rmtree(dst)
+        dst.parent.mkdir(parents=True, exist_ok=True)
+        os.replace(src, dst)
+    shutil.rmtree(tmp)
+    return mid
+
+
+def split_ids(ids: Sequence[str], seed: int, taxonomy_id: str) -> dict[str, list[str]]:
+    """Deterministic 70/10/20 train/val/test split of one category's ids (each non-empty from 3 ids)."""
+    n = len(ids)
+    perm = np.random.default_rng([seed, int(taxonomy_id), 7]).permutation(n)
+    n_test = max(round(SPLIT[2] * n), 1 if n >= 2 else 0)
+    n_val = max(round(SPLIT[1] * n), 1 if n >= 3 else 0)
+    n_train = n - n_test - n_val
+    shuffled = [ids[i] for i in perm]
+    return {
+        "train": sorted(shuffled[:n_train]),
+        "val": sorted(shuffled[n_train:n_train + n_val]),
+        "test": sorted(shuffled[n_train + n_val:]),
+    }
+
+
+_WORKER_RENDERER = None
+
+
+def _worker_init() -> None:
+    global _WORKER_RENDERER
+    from .render import Renderer
+
+    _WORKER_RENDERER = Renderer()
+
+
+def _worker_task(task: tuple[str, str, int, int]) -> str:
+    out_dir, tax, index, seed = task
+    return write_object(_WORKER_RENDERER, Path(out_dir), tax, index, seed)
+
+
+def generate_dataset(
+    out_dir: str | os.PathLike,
+    per_category: int,
+    seed: int,
+    workers: int = 1,
+    categories: Sequence[str] | None = None,
+    progress: bool = True,
+) -> Path:
+    """Generate ``per_category`` objects of each category (all 13 by default; ids or names) under
+    ``out_dir`` with ``workers`` processes (each with its own GL context); returns ``out_dir``.
+
+    Objects already complete in ``out_dir`` (from an interrupted run with the same arguments) are
+    skipped. Raises ``volt3d.data.procedural.render.RenderBackendError`` where no OpenGL backend is
+    available, ValueError for bad arguments.
+    """
+    from tqdm import tqdm
+
+    from .render import Renderer
+
+    if int(per_category) < 1:
+        raise ValueError(f"per_category must be >= 1, found {per_category}")
+    if int(workers) < 1:
+        raise ValueError(f"workers must be >= 1, found {workers}")
+    taxa = [resolve_category(c) for c in (categories or list(FAMILIES))]
+    taxa = [t for t in FAMILIES if t in set(taxa)]
+    out = Path(out_dir)
+    out.mkdir(parents=True, exist_ok=True)
+    if (out / TMP_DIR).exists():
+        shutil.rmtree(out / TMP_DIR)
+    ids = {t: [model_id(seed, t, i) for i in range(per_category)] for t in taxa}
+    todo = [(str(out), t, i, seed) for t in taxa for i in range(per_category)
+            if not (out / "ShapeNetVox32" / t / ids[t][i] / "model.binvox").is_file()]
+    total = len(taxa) * per_category
+    bar = tqdm(total=total, initial=total - len(todo), unit="obj", desc="procedural ShapeNet", disable=not progress)
+    try:
+        if workers == 1 or len(todo) <= 1:
+            renderer = Renderer() if todo else None
+            try:
+                for out_s, t, i, s in todo:
+                    write_object(renderer, Path(out_s), t, i, s)
+                    bar.update(1)
+            finally:
+                if renderer is not None:
+                    renderer.release()
+        else:
+            Renderer().release()  # fail here, with a clear error, rather than in every worker
+            with mp.get_context("spawn").Pool(min(workers, len(todo)), initializer=_worker_init) as pool:
+                for _ in pool.imap_unordered(_worker_task, todo, chunksize=1):
+                    bar.update(1)
+    finally:
+        bar.close()
+    split = [{"taxonomy_id": t, "taxonomy_name": FAMILIES[t][0], **split_ids(ids[t], seed, t)} for t in taxa]
+    tmp_split = out / ".ShapeNet.json.tmp"
+    tmp_split.write_text(json.dumps(split, indent=2) + "\n")
+    os.replace(tmp_split, out / "ShapeNet.json")
+    if (out / TMP_DIR).exists():
+        shutil.rmtree(out / TMP_DIR)
+    return out

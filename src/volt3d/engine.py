@@ -1,0 +1,629 @@
+"""Training and evaluation loops: the only loop code in volt3d.
+
+- :func:`train` (``volt3d train``): AdamW (β = 0.9, 0.999, Sec. 4.1 of the paper), linear warm-up then
+  cosine decay, decoupled weight decay on matrices only, gradient clipping, bf16 autocast, optional
+  channels_last and torch.compile, gradient accumulation, a fixed or random number of training views,
+  validation IoU every epoch, best-by-val and last checkpoints, exact resume, DDP under ``torchrun``.
+- :func:`train_one_epoch` and :func:`predict`: the two loops everything else calls.
+- :func:`evaluate` (``volt3d evaluate``): the field's protocol. The threshold is chosen on val and
+  applied to test; IoU (sample-weighted and class mean), the max over thresholds (labelled, for
+  published numbers only) and F-Score@1 % per number of views and per category.
+
+Shapes, once: B objects, M views, S input side; images (B, M, 3, S, S), voxels and logits (B, 32, 32, 32).
+"""
+
+from __future__ import annotations
+
+import contextlib
+import dataclasses
+import json
+import math
+import multiprocessing
+import random
+import shlex
+import time
+import warnings
+from collections.abc import Callable, Iterator, Sequence
+from concurrent.futures import ProcessPoolExecutor
+from pathlib import Path
+
+import numpy as np
+import torch
+import torch.distributed as dist
+import torch.nn as nn
+import yaml
+from tqdm.auto import tqdm
+
+from volt3d import metrics
+from volt3d.checkpoint import atomic_write_json, load_model, load_training_state, save_checkpoint, update_meta
+from volt3d.config import TrainConfig, apply_overrides, to_dict
+from volt3d.data.r2n2 import ShapeNetR2N2, load_split, rendering_dir, rendering_names, split_items
+from volt3d.data.transforms import Preprocess, PreprocessConfig
+from volt3d.losses import get_loss
+from volt3d.models import create_model
+
+EVAL_VIEWS = (1, 2, 3, 4, 5, 8, 12, 16, 20, 24)
+
+
+# ---- processes and devices ---------------------------------------------------------------------------
+
+@dataclasses.dataclass(frozen=True)
+class DistInfo:
+    """Where this process runs: ``rank`` of ``world`` processes, on ``device``."""
+
+    rank: int = 0
+    world: int = 1
+    device: torch.device = torch.device("cpu")
+
+    @property
+    def main(self) -> bool:
+        return self.rank == 0
+
+
+def setup_distributed(device: str = "auto") -> DistInfo:
+    """Join the process group started by ``torchrun`` (NCCL on GPUs, gloo on CPU), or use one the caller
+    initialised; a single process otherwise. ``device``: "auto", "cpu", "cuda" or "cuda:K"."""
+    cuda = torch.cuda.is_available() and device != "cpu"
+    if not dist.is_initialized() and dist.is_torchelastic_launched():
+        dist.init_process_group("nccl" if cuda else "gloo")
+    rank, world = (dist.get_rank(), dist.get_world_size()) if dist.is_initialized() else (0, 1)
+    dev = torch.device(("cuda" if cuda else "cpu") if device == "auto" else device)
+    if dev.type == "cuda":
+        dev = torch.device("cuda", dev.index if dev.index is not None else rank % torch.cuda.device_count())
+        torch.cuda.set_device(dev)
+    return DistInfo(rank, world, dev)
+
+
+def _reduce(info: DistInfo, x: torch.Tensor, op=dist.ReduceOp.SUM) -> torch.Tensor:
+    if info.world > 1:
+        dev = info.device if dist.get_backend() == "nccl" else torch.device("cpu")
+        y = x.to(dev)
+        dist.all_reduce(y, op=op)
+        return y.to(x.device)
+    return x
+
+
+def _key_seed(*key: int) -> int:
+    return int(np.random.SeedSequence([int(k) for k in key]).generate_state(1, dtype=np.uint64)[0] >> 1)
+
+
+# ---- data ------------------------------------------------------------------------------------------------
+
+class _Keyed(torch.utils.data.Dataset):
+    """Passes ``(index, M, epoch)`` keys to a ShapeNetR2N2, so that its draws (view subsets,
+    augmentations, keyed on (seed, epoch, index)) follow the epoch inside persistent workers too."""
+
+    def __init__(self, dataset: ShapeNetR2N2):
+        self.dataset = dataset
+
+    def __len__(self) -> int:
+        return len(self.dataset)
+
+    def __getitem__(self, key: tuple[int, int, int]) -> dict:
+        index, m, epoch = key
+        self.dataset.set_epoch(epoch)
+        return self.dataset[(index, m)]
+
+
+class TrainBatches(torch.utils.data.Sampler):
+    """Batches of ``(index, M, epoch)`` keys for one rank.
+
+    The order is DistributedSampler's (a permutation keyed on (seed, epoch); rank r takes positions
+    r, r + W, ...; the tail that does not fill every rank's batches is dropped), so one process with
+    batch W·b sees the same objects per step as W processes with batch b. M is one count per optimiser
+    step, keyed on (seed, epoch, step), shared by ranks and accumulated micro-batches. ``set_epoch(e,
+    skip)`` starts epoch e at batch ``skip``: how a resumed run continues in the middle of an epoch.
+    """
+
+    def __init__(self, n_items: int, batch_size: int, *, n_views: int, n_views_range: tuple[int, int] | None,
+                 accum: int = 1, rank: int = 0, world: int = 1, seed: int = 0):
+        self.n_items, self.batch_size, self.accum = n_items, batch_size, accum
+        self.n_views, self.n_views_range = n_views, n_views_range
+        self.rank, self.world, self.seed = rank, world, seed
+        self.epoch, self.skip = 0, 0
+        self.batches = (n_items // world) // batch_size // accum * accum
+        if self.batches == 0:
+            raise ValueError(f"{n_items} training objects cannot fill one step of batch_size {batch_size} × "
+                             f"grad_accum {accum} × {world} processes; lower batch_size")
+
+    def set_epoch(self, epoch: int, skip: int = 0) -> None:
+        self.epoch, self.skip = int(epoch), int(skip)
+
+    def view_count(self, step_in_epoch: int) -> int:
+        if self.n_views_range is None:
+            return self.n_views
+        lo, hi = self.n_views_range
+        g = torch.Generator().manual_seed(_key_seed(self.seed, self.epoch, step_in_epoch, 7))
+        return int(torch.randint(lo, hi + 1, (), generator=g))
+
+    def __len__(self) -> int:
+        return max(0, self.batches - self.skip)
+
+    def __iter__(self) -> Iterator[list[tuple[int, int, int]]]:
+        g = torch.Generator().manual_seed(_key_seed(self.seed, self.epoch, 3))
+        used = (self.n_items // self.world) * self.world
+        order = torch.randperm(self.n_items, generator=g)[self.rank : used : self.world].tolist()
+        for b in range(self.skip, self.batches):
+            m = self.view_count(b // self.accum)
+            yield [(i, m, self.epoch) for i in order[b * self.batch_size : (b + 1) * self.batch_size]]
+
+
+def _loader(dataset, *, device: torch.device, num_workers: int, batch_sampler=None, batch_size: int = 1,
+            indices: Sequence[int] | None = None, persistent: bool = True) -> torch.utils.data.DataLoader:
+    kwargs = dict(num_workers=num_workers, pin_memory=device.type == "cuda",
+                  generator=torch.Generator(),  # keep the loader from drawing on the global RNG
+                  persistent_workers=persistent and num_workers > 0)
+    if num_workers > 0:
+        kwargs["prefetch_factor"] = 4
+    if batch_sampler is not None:
+        return torch.utils.data.DataLoader(dataset, batch_sampler=batch_sampler, **kwargs)
+    sampler = list(indices) if indices is not None else None
+    return torch.utils.data.DataLoader(dataset, batch_size=batch_size, sampler=sampler, **kwargs)
+
+
+def _split_file(data_root: str | Path, split_file: str | Path | None) -> Path | None:
+    """The split file of a root: ``split_file``, else ``ROOT/ShapeNet.json``, else the packaged split."""
+    if split_file is not None:
+        if not Path(split_file).is_file():
+            raise FileNotFoundError(f"split file {split_file} not found")
+        return Path(split_file)
+    own = Path(data_root) / "ShapeNet.json"
+    return own if own.is_file() else None
+
+
+def _to_device(batch: dict, info: DistInfo, channels_last: bool) -> tuple[torch.Tensor, torch.Tensor]:
+    images = batch["images"].to(info.device, non_blocking=True)
+    if channels_last:
+        # Strides such that images.flatten(0, 1) (what the CNN sees) is a channels_last (B·M, 3, S, S).
+        images = images.permute(0, 1, 3, 4, 2).contiguous().permute(0, 1, 4, 2, 3)
+    return images, batch["voxels"].to(info.device, non_blocking=True)
+
+
+# ---- optimisation -----------------------------------------------------------------------------------------
+
+def build_optimizer(model: nn.Module, cfg: TrainConfig) -> torch.optim.AdamW:
+    """AdamW with decoupled weight decay on weight matrices and kernels only (no decay on biases,
+    norms and other vectors), β = (0.9, 0.999) as in the paper."""
+    params = [p for p in model.parameters() if p.requires_grad]
+    groups = [{"params": [p for p in params if p.ndim >= 2], "weight_decay": cfg.weight_decay},
+              {"params": [p for p in params if p.ndim < 2], "weight_decay": 0.0}]
+    return torch.optim.AdamW([g for g in groups if g["params"]], lr=cfg.lr, betas=(0.9, 0.999))
+
+
+def lr_factor(step: int, *, horizon: int, warmup: int, schedule: str = "cosine", min_ratio: float = 0.01,
+              time_fraction: float = 0.0) -> float:
+    """LR multiplier at optimiser ``step``: linear warm-up over ``warmup`` steps, then constant or
+    cosine from 1 to ``min_ratio`` at progress max((step − warmup) / (horizon − warmup), time_fraction)."""
+    if step < warmup:
+        return (step + 1) / warmup
+    if schedule == "constant":
+        return 1.0
+    progress = min(1.0, max((step - warmup) / max(1, horizon - warmup), time_fraction))
+    return min_ratio + (1 - min_ratio) * 0.5 * (1 + math.cos(math.pi * progress))
+
+
+@dataclasses.dataclass
+class LoopState:
+    """Where training stands; saved in the last checkpoint as JSON."""
+
+    step: int = 0
+    epoch: int = 0
+    batch_in_epoch: int = 0
+    elapsed: float = 0.0
+    best_val: float = -1.0
+    nonfinite_streak: int = 0
+
+
+class NonFiniteLossError(RuntimeError):
+    pass
+
+
+def train_one_epoch(model: nn.Module, loader, optimizer: torch.optim.Optimizer, *, state: LoopState,
+                    cfg: TrainConfig, info: DistInfo, loss_fn, lr_at: Callable[[LoopState], float],
+                    should_stop: Callable[[LoopState], str | None],
+                    on_step: Callable[[dict], None]) -> str | None:
+    """One pass over ``loader`` (the rest of an epoch, when resumed); ``cfg.grad_accum`` micro-batches per
+    optimiser step. A step whose loss or gradient is non-finite is skipped with a warning; after
+    ``cfg.max_nonfinite`` in a row, :class:`NonFiniteLossError`. Returns why it stopped early, or None."""
+    model.train()
+    params = [p for p in model.parameters() if p.requires_grad]
+    autocast = torch.autocast(info.device.type, dtype=torch.bfloat16, enabled=cfg.bf16)
+    optimizer.zero_grad(set_to_none=True)
+    micro, finite, losses, objects, t = 0, True, [], 0, time.perf_counter()
+    for batch in loader:
+        images, voxels = _to_device(batch, info, cfg.channels_last)
+        micro += 1
+        sync = micro % cfg.grad_accum == 0
+        with model.no_sync() if info.world > 1 and not sync else contextlib.nullcontext():
+            with autocast:
+                logits = model(images)
+            loss = loss_fn(logits.float(), voxels)
+            ok = torch.isfinite(loss.detach()).float()
+            ok = bool(_reduce(info, ok, dist.ReduceOp.MIN) > 0)  # every rank skips together
+            if ok:
+                (loss / cfg.grad_accum).backward()
+                losses.append(float(loss.detach()))
+            finite = finite and ok
+        objects += images.shape[0] * info.world
+        state.batch_in_epoch += 1
+        if not sync:
+            continue
+        lr = lr_at(state)
+        for group in optimizer.param_groups:
+            group["lr"] = lr
+        norm = None
+        if finite:
+            norm = float(nn.utils.clip_grad_norm_(params, cfg.grad_clip if cfg.grad_clip else float("inf")))
+            finite = math.isfinite(norm)
+        if finite:
+            optimizer.step()
+            state.nonfinite_streak = 0
+        else:
+            state.nonfinite_streak += 1
+            msg = (f"non-finite loss or gradient at step {state.step} (epoch {state.epoch}); step skipped "
+                   f"({state.nonfinite_streak} in a row, abort after {cfg.max_nonfinite})")
+            if info.main:
+                warnings.warn(msg, RuntimeWarning, stacklevel=2)
+            if state.nonfinite_streak >= cfg.max_nonfinite:
+                raise NonFiniteLossError(
+                    f"training aborted: the loss or gradient was non-finite for {state.nonfinite_streak} "
+                    f"consecutive steps (last at step {state.step}, epoch {state.epoch}, lr {lr:.3g}). Check "
+                    "the data for NaNs, lower lr, set grad_clip, or disable bf16; last good checkpoint: "
+                    f"{Path(cfg.out_dir) / 'checkpoints' / 'last'}")
+        optimizer.zero_grad(set_to_none=True)
+        state.step += 1
+        finite = True
+        if state.step % cfg.log_every == 0 or state.step == 1:
+            dt = time.perf_counter() - t
+            on_step({"step": state.step, "epoch": state.epoch, "lr": lr, "grad_norm": norm,
+                     "loss": float(np.mean(losses)) if losses else None,
+                     "objects_per_s": objects / max(dt, 1e-9), "views": int(images.shape[1])})
+            losses, objects, t = [], 0, time.perf_counter()
+        else:
+            on_step({})
+        reason = should_stop(state)
+        if reason:
+            return reason
+    return None
+
+
+# ---- inference and validation ------------------------------------------------------------------------------
+
+@torch.no_grad()
+def predict(model: nn.Module, loader, *, info: DistInfo, bf16: bool = False, channels_last: bool = False,
+            progress: str | None = None) -> Iterator[tuple[torch.Tensor, torch.Tensor, list[str]]]:
+    """Occupancy probabilities of each batch: yields ``(probs (B, 32, 32, 32) float32, voxels, taxonomy ids)``
+    on the CPU. The sigmoid lives here, at the edge; models return logits."""
+    model.eval()
+    autocast = torch.autocast(info.device.type, dtype=torch.bfloat16, enabled=bf16)
+    for batch in tqdm(loader, desc=progress, disable=progress is None or not info.main, leave=False):
+        images, voxels = _to_device(batch, info, channels_last)
+        with autocast:
+            logits = model(images)
+        yield torch.sigmoid(logits.float()).cpu(), voxels.cpu(), list(batch["taxonomy_id"])
+
+
+def validate(model: nn.Module, loader, *, thresholds: Sequence[float], info: DistInfo, bf16: bool = False,
+             channels_last: bool = False) -> dict[str, float]:
+    """Sample-weighted mean IoU at each threshold over the (rank-sharded) loader: {"0.3": iou, ...}."""
+    sums, n = torch.zeros(len(thresholds), dtype=torch.float64), torch.zeros((), dtype=torch.float64)
+    for probs, voxels, _ in predict(model, loader, info=info, bf16=bf16, channels_last=channels_last):
+        sums += torch.from_numpy(metrics.iou_batch(probs, voxels, thresholds).sum(0))
+        n += len(probs)
+    sums, n = _reduce(info, sums), _reduce(info, n)
+    return {str(t): float(s / max(float(n), 1.0)) for t, s in zip(thresholds, sums, strict=True)}
+
+
+# ---- training --------------------------------------------------------------------------------
+
+def preprocess_config(cfg: TrainConfig, input_size: int) -> PreprocessConfig:
+    """The data's PreprocessConfig for a model of side ``input_size`` with ``cfg.preprocess`` applied."""
+    return apply_overrides(PreprocessConfig(input_size=input_size), cfg.preprocess)
+
+
+class _RunLog:
+    """``metrics.jsonl`` (one JSON object per line) and TensorBoard scalars, written by rank 0 only."""
+
+    def __init__(self, run: Path, *, tensorboard: bool):
+        self.path = run / "metrics.jsonl"
+        self.writer = None
+        if tensorboard:
+            from torch.utils.tensorboard import SummaryWriter
+
+            self.writer = SummaryWriter(str(run / "tensorboard"))
+
+    def __call__(self, record: dict) -> None:
+        with open(self.path, "a") as f:
+            f.write(json.dumps({"time": time.time(), **record}) + "\n")
+        if self.writer is not None:
+            for key, value in record.items():
+                if isinstance(value, dict):
+                    for k, v in value.items():
+                        self.writer.add_scalar(f"{key}/{k}", v, record["step"])
+                elif isinstance(value, float | int) and key not in ("step", "epoch"):
+                    self.writer.add_scalar(key, value, record["step"])
+            self.writer.flush()
+
+    def close(self) -> None:
+        if self.writer is not None:
+            self.writer.close()
+
+
+def _write_run_files(run: Path, cfg: TrainConfig, command: str | None, resumed: bool) -> None:
+    d = to_dict(cfg)
+    atomic_write_json(run / "config.json", d)
+    (run / "config.yaml").write_text(yaml.safe_dump(json.loads(json.dumps(d)), sort_keys=False))
+    if command:
+        with open(run / "command.txt", "a") as f:
+            f.write(("# resumed\n" if resumed else "") + command + "\n")
+
+
+def train(cfg: TrainConfig, *, resume: bool = False, command: str | Sequence[str] | None = None) -> Path:
+    """Train ``cfg.model`` on ``cfg.data_root``; returns the run directory ``cfg.out_dir``.
+
+    The run directory describes itself: ``config.json``/``config.yaml`` (resolved), ``command.txt``,
+    ``metrics.jsonl``, ``tensorboard/``, ``checkpoints/best`` (highest val IoU; its meta holds the val
+    threshold) and ``checkpoints/last`` (with optimiser and RNG state). ``resume=True`` continues from
+    ``checkpoints/last`` exactly where it stopped (same weights as an uninterrupted run, on CPU); without
+    a last checkpoint it starts afresh. Stops at ``epochs``, ``max_steps`` or the time budget, whichever
+    comes first, then validates and checkpoints. Run under ``torchrun`` for DDP.
+    """
+    info = setup_distributed(cfg.device)
+    run = Path(cfg.out_dir)
+    if isinstance(command, list | tuple):
+        command = shlex.join(command)
+    torch.manual_seed(cfg.seed)
+    np.random.seed(cfg.seed % 2**32)
+    random.seed(cfg.seed)
+    model = create_model(cfg.model, cfg.preset, **cfg.model_overrides)
+    pre = preprocess_config(cfg, model.input_size)
+    split_file = _split_file(cfg.data_root, cfg.split_file)
+    common = dict(root=cfg.data_root, split_file=split_file, categories=cfg.categories, seed=cfg.seed)
+    train_views = cfg.n_views_range[1] if cfg.n_views_range else cfg.n_views
+    train_set = ShapeNetR2N2(split="train", n_views=train_views, view_selection="random",
+                             preprocess=Preprocess(pre, train=True), **common)
+    val_set = None
+    if split_items(load_split(split_file), "val", cfg.categories):
+        val_set = ShapeNetR2N2(split="val", n_views=cfg.val_views, view_selection="first",
+                               preprocess=Preprocess(pre, train=False), **common)
+    elif info.main:
+        warnings.warn(f"no val objects in {split_file or 'the packaged split'}: no validation, no best "
+                      "checkpoint", RuntimeWarning, stacklevel=2)
+
+    model.to(info.device)
+    if cfg.channels_last:
+        model.to(memory_format=torch.channels_last)
+    optimizer = build_optimizer(model, cfg)
+    state = LoopState()
+    last, best = run / "checkpoints" / "last", run / "checkpoints" / "best"
+    resumed = resume and (last.is_dir() or last.with_name("last.old").is_dir())
+    if resumed:
+        state = LoopState(**load_training_state(last, model, optimizer, map_location=info.device))
+    elif resume and info.main:
+        print(f"volt3d train: no checkpoint in {last}; starting afresh")
+    if info.main:
+        run.mkdir(parents=True, exist_ok=True)
+        _write_run_files(run, cfg, command, resumed)
+    net: nn.Module = model
+    if info.world > 1:
+        ids = [info.device] if info.device.type == "cuda" else None
+        net = nn.parallel.DistributedDataParallel(model, device_ids=ids)
+    if cfg.compile:
+        net = torch.compile(net)
+
+    sampler = TrainBatches(len(train_set), cfg.batch_size, n_views=cfg.n_views,
+                           n_views_range=cfg.n_views_range, accum=cfg.grad_accum, rank=info.rank,
+                           world=info.world, seed=cfg.seed)
+    loader = _loader(_Keyed(train_set), batch_sampler=sampler, device=info.device,
+                     num_workers=cfg.num_workers)
+    val_loader = None
+    if val_set is not None:
+        val_idx = list(range(len(val_set)))[: cfg.val_max_objects][info.rank :: info.world]
+        val_loader = _loader(val_set, indices=val_idx, batch_size=cfg.batch_size, device=info.device,
+                             num_workers=cfg.num_workers)
+    steps_per_epoch = sampler.batches // cfg.grad_accum
+    horizon = cfg.schedule_steps or cfg.max_steps or cfg.epochs * steps_per_epoch
+    budget = cfg.time_budget_minutes * 60 if cfg.time_budget_minutes else None
+    start, elapsed0 = time.perf_counter(), state.elapsed
+    log = _RunLog(run, tensorboard=cfg.tensorboard) if info.main else None
+    bar = tqdm(total=cfg.max_steps or cfg.epochs * steps_per_epoch, initial=state.step, unit="step",
+               disable=not (info.main and cfg.progress), dynamic_ncols=True)
+
+    def clock(s: LoopState) -> None:
+        s.elapsed = elapsed0 + time.perf_counter() - start
+
+    def lr_at(s: LoopState) -> float:
+        clock(s)
+        frac = s.elapsed / budget if budget else 0.0
+        return cfg.lr * lr_factor(s.step, horizon=horizon, warmup=cfg.warmup_steps, schedule=cfg.schedule,
+                                  min_ratio=cfg.min_lr_ratio, time_fraction=frac)
+
+    def should_stop(s: LoopState) -> str | None:
+        clock(s)
+        if cfg.max_steps is not None and s.step >= cfg.max_steps:
+            return "max_steps"
+        out_of_time = torch.tensor(float(budget is not None and s.elapsed >= budget))
+        if budget is not None and _reduce(info, out_of_time, dist.ReduceOp.MAX) > 0:
+            return "time_budget"
+        if cfg.ckpt_every_steps and s.step % cfg.ckpt_every_steps == 0:
+            checkpoint(s, None)
+        return None
+
+    def on_step(record: dict) -> None:
+        bar.update(1)
+        if record and log is not None:
+            log({"split": "train", **record})
+            bar.set_postfix(loss=f"{record['loss']:.4f}" if record["loss"] is not None else "nan",
+                            obj_s=f"{record['objects_per_s']:.1f}", M=record["views"])
+
+    def checkpoint(s: LoopState, val: dict[str, float] | None) -> None:
+        clock(s)
+        if info.main:
+            meta = dict(step=s.step, epoch=s.epoch, preprocess=to_dict(pre), config=to_dict(cfg), metrics={})
+            if val:
+                t = max(val, key=val.get)
+                meta.update(threshold=float(t), threshold_source="val", metrics={"val_iou": val})
+                if val[t] > s.best_val:
+                    s.best_val = val[t]
+                    save_checkpoint(best, model, meta)
+            save_checkpoint(last, model, meta, optimizer=optimizer, train_state=dataclasses.asdict(s))
+        if info.world > 1:
+            dist.barrier()
+
+    def done(s: LoopState) -> str | None:
+        if s.epoch >= cfg.epochs:
+            return "epochs"
+        return should_stop(s) if (cfg.max_steps is not None or budget is not None) else None
+
+    stop = done(state)
+    try:
+        while stop is None:
+            sampler.set_epoch(state.epoch, skip=state.batch_in_epoch)
+            stop = train_one_epoch(net, loader, optimizer, state=state, cfg=cfg, info=info,
+                                   loss_fn=get_loss(cfg.loss), lr_at=lr_at, should_stop=should_stop,
+                                   on_step=on_step)
+            if stop is None:
+                state.epoch, state.batch_in_epoch = state.epoch + 1, 0
+                stop = done(state)
+            if stop is None and state.epoch % cfg.val_every:
+                continue
+            val = validate(model, val_loader, thresholds=cfg.thresholds, info=info, bf16=cfg.bf16,
+                           channels_last=cfg.channels_last) if val_loader is not None else None
+            if log is not None and val:
+                log({"split": "val", "step": state.step, "epoch": state.epoch, "val_iou": val,
+                     "val_iou_best_threshold": max(val.values())})
+                bar.write(f"epoch {state.epoch} step {state.step}: val IoU "
+                          + " ".join(f"{t}:{v:.4f}" for t, v in val.items()))
+            checkpoint(state, val)
+    finally:
+        bar.close()
+        if log is not None:
+            if stop:
+                log({"split": "train", "step": state.step, "epoch": state.epoch, "stopped": stop,
+                     "elapsed_s": state.elapsed})
+            log.close()
+    return run
+
+
+# ---- evaluation protocol ----------------------------------------------------------------------
+
+def _fscores(pool: ProcessPoolExecutor | None, probs: np.ndarray, voxels: np.ndarray, threshold: float):
+    pred, gt = probs >= threshold, voxels > 0.5
+    if pool is None:
+        return metrics.fscore_batch(pred, gt)
+    return pool.submit(metrics.fscore_batch, pred, gt)
+
+
+def _check_views(dataset: ShapeNetR2N2, views: Sequence[int]) -> None:
+    t, m = dataset.items[0]
+    directory = rendering_dir(dataset.root, t, m)
+    available = len(rendering_names(directory))
+    if max(views) > available:
+        raise ValueError(f"views {max(views)} requested, but objects have {available} renderings "
+                         f"(e.g. {directory}); choose --views up to {available}")
+
+
+def evaluate(checkpoint: str | Path, data_root: str | Path, split_file: str | Path | None = None,
+             views: Sequence[int] = EVAL_VIEWS, out: str | Path | None = None, *,
+             val_views: int | None = None, thresholds: Sequence[float] = metrics.THRESHOLDS,
+             categories: Sequence[str] | None = None,
+             batch_size: int = 8, num_workers: int = 2, device: str = "auto", bf16: bool = False,
+             fscore_max_objects: int | None = None, fscore_workers: int = 2, progress: bool = True) -> dict:
+    """The field's protocol on the test split of ``data_root``; writes ``results.json`` and ``results.md``
+    to ``out`` (default: ``RUN/eval`` for a checkpoint inside ``RUN/checkpoints``) and returns the results.
+
+    1. Threshold on val: the sample-weighted mean val IoU at each of ``thresholds`` with ``val_views``
+       views (default max(views)); the argmax is the threshold (stored into the checkpoint's meta).
+    2. Test, for each M in ``views``, the first M renderings of each object: IoU at the val threshold
+       (sample-weighted mean, the Pix2Vox-family number, and class mean), the max over thresholds of the
+       sample-weighted test IoU (labelled: it peeks at test, for comparison with published numbers only),
+       F-Score@1 % at the val threshold (``metrics.fscore``; in ``fscore_workers`` processes, on the first
+       ``fscore_max_objects`` test objects if given), all per category too.
+    """
+    info = setup_distributed(device)
+    model, meta = load_model(checkpoint, map_location=info.device)
+    views = sorted({int(v) for v in views})
+    if not views or views[0] < 1:
+        raise ValueError(f"views must be positive view counts, found {views}")
+    pre = apply_overrides(PreprocessConfig(input_size=model.input_size), dict(meta.get("preprocess") or {}))
+    split_file = _split_file(data_root, split_file)
+    entries = load_split(split_file)
+    names = {e["taxonomy_id"]: e["taxonomy_name"] for e in entries}
+    common = dict(root=data_root, split_file=split_file, categories=categories,
+                  preprocess=Preprocess(pre, train=False), view_selection="first")
+    loader_kw = dict(batch_size=batch_size, num_workers=num_workers, device=info.device, persistent=False)
+    run_kw = dict(info=info, bf16=bf16)
+
+    val_views = val_views or views[-1]
+    threshold, source, val_iou = float(meta.get("threshold", 0.3)), "checkpoint", {}
+    if split_items(entries, "val", categories):
+        val_set = ShapeNetR2N2(split="val", n_views=val_views, **common)
+        _check_views(val_set, [val_views])
+        ious = np.concatenate([metrics.iou_batch(p, v, thresholds) for p, v, _ in
+                               predict(model, _loader(val_set, **loader_kw), **run_kw,
+                                       progress=f"val @{val_views} views" if progress else None)])
+        threshold, source = metrics.choose_threshold(ious, thresholds), "val"
+        val_iou = {str(t): float(x) for t, x in zip(thresholds, ious.mean(0), strict=True)}
+    else:
+        warnings.warn(f"no val objects in {split_file or 'the packaged split'}; using the checkpoint's "
+                      f"threshold {threshold}", RuntimeWarning, stacklevel=2)
+    eval_t = list(thresholds) + ([threshold] if threshold not in thresholds else [])
+    ti, nt = eval_t.index(threshold), len(thresholds)
+
+    ctx = multiprocessing.get_context("fork") if "fork" in multiprocessing.get_all_start_methods() else None
+    pool = ProcessPoolExecutor(fscore_workers, mp_context=ctx) if fscore_workers > 1 and ctx else None
+    per_view = {}
+    try:
+        for m in views:
+            test_set = ShapeNetR2N2(split="test", n_views=m, **common)
+            _check_views(test_set, [m])
+            ious, fs, tax = [], [], []
+            for p, v, t in predict(model, _loader(test_set, **loader_kw), **run_kw,
+                                   progress=f"test @{m} views" if progress else None):
+                ious.append(metrics.iou_batch(p, v, eval_t))
+                keep = len(p) if fscore_max_objects is None else max(0, fscore_max_objects - len(tax))
+                if keep:
+                    fs.append(_fscores(pool, p[:keep].numpy(), v[:keep].numpy(), threshold))
+                tax += t
+            ious = np.concatenate(ious)
+            fs = np.concatenate([f.result() if hasattr(f, "result") else f for f in fs])
+            s_iou, s_f = metrics.summarize(ious[:, ti], tax), metrics.summarize(fs, tax[: len(fs)])
+            mean_t = ious[:, :nt].mean(0)
+            per_view[str(m)] = {
+                "n": len(tax), "iou": s_iou["overall"], "iou_class_mean": s_iou["class_mean"],
+                "iou_max_over_thresholds": float(mean_t.max()),
+                "iou_per_threshold": {str(t): float(x) for t, x in zip(thresholds, mean_t, strict=True)},
+                "fscore": s_f["overall"], "fscore_class_mean": s_f["class_mean"], "fscore_n": len(fs),
+                "per_category": {c: {"name": names.get(c, c), "n": d["n"], "iou": d["mean"],
+                                     "fscore": s_f["per_category"].get(c, {}).get("mean")}
+                                 for c, d in s_iou["per_category"].items()}}
+            if progress:
+                r = per_view[str(m)]
+                print(f"views {m:>2}: IoU {r['iou']:.4f} (class mean {r['iou_class_mean']:.4f}, max over "
+                      f"thresholds {r['iou_max_over_thresholds']:.4f}), F-Score@1% {r['fscore']:.4f}")
+    finally:
+        if pool is not None:
+            pool.shutdown()
+
+    results = {"model": meta["model"], "checkpoint": str(checkpoint), "threshold": threshold,
+               "threshold_source": source, "thresholds": list(thresholds), "val_views": val_views,
+               "val_iou": val_iou, "data_root": str(data_root), "per_view": per_view}
+    if source == "val":
+        update_meta(checkpoint, threshold=threshold, threshold_source="val",
+                    metrics={**meta.get("metrics", {}), "val_iou": val_iou, "val_views": val_views})
+    out = Path(out) if out is not None else eval_dir(checkpoint)
+    atomic_write_json(out / "results.json", results)
+    from volt3d.report import results_tables
+
+    (out / "results.md").write_text(results_tables(results) + "\n")
+    return results
+
+
+def eval_dir(checkpoint: str | Path) -> Path:
+    """Where :func:`evaluate` writes by default: ``RUN/eval`` for a checkpoint of run directory RUN."""
+    p = Path(checkpoint).resolve()
+    if (p / "checkpoints").is_dir():
+        return p / "eval"
+    if p.parent.name == "checkpoints":
+        return p.parent.parent / "eval"
+    return (p if p.is_dir() else p.parent) / "eval"

@@ -1,0 +1,282 @@
+"""The procedural ShapeNet: shapes, voxels, renders and the written dataset, against the real format."""
+
+from __future__ import annotations
+
+import json
+import re
+from importlib import resources
+from pathlib import Path
+
+import numpy as np
+import pytest
+from PIL import Image
+from scipy import ndimage
+
+from volt3d.data.binvox import read_binvox
+from volt3d.data.camera import camera_from_metadata, read_metadata, silhouette_iou, voxel_silhouette
+from volt3d.data.check import check_dataset
+from volt3d.data.procedural import generate as gen
+from volt3d.data.procedural.primitives import Frustum, box, cylinder, rot_x, rot_y, rot_z
+from volt3d.data.procedural.render import RenderBackendError, Renderer
+from volt3d.data.procedural.shapes import FAMILIES, MIN_WIDTH, Shape, build_shape, resolve_category
+from volt3d.data.procedural.voxelize import part_occupancy, part_occupancy_bruteforce, voxelize
+
+SUBSET = ["chair", "lamp", "car"]
+# Objects thinner than ~2 voxels across most of their silhouette (poles, barrels, glider wings, canoes):
+# at 32³ their voxel silhouettes are off by a pixel along every long edge (see the fine-grid test).
+THIN = {"lamp", "rifle", "aeroplane", "watercraft"}
+
+
+def _files(root: Path, skip=("ShapeNet.json",)) -> dict[str, bytes]:
+    return {str(p.relative_to(root)): p.read_bytes() for p in sorted(root.rglob("*")) if p.is_file()
+            and p.name not in skip}
+
+
+def _objects(root: Path):
+    for tax_dir in sorted((root / "ShapeNetVox32").iterdir()):
+        for obj in sorted(tax_dir.iterdir()):
+            yield tax_dir.name, obj.name
+
+
+@pytest.fixture(scope="module")
+def dataset(tmp_path_factory) -> Path:
+    """Two objects of every category, seed 0, one process."""
+    return gen.generate_dataset(tmp_path_factory.mktemp("proc") / "all", per_category=2, seed=0, progress=False)
+
+
+def _views(root: Path, tax: str, mid: str):
+    directory = root / "ShapeNetRendering" / tax / mid / "rendering"
+    meta = read_metadata(directory / "rendering_metadata.txt")
+    images = np.stack([np.asarray(Image.open(directory / f"{i:02d}.png")) for i in range(len(meta))])
+    return meta, images
+
+
+def test_families_match_the_standard_split():
+    split = json.loads(resources.files("volt3d.data.splits").joinpath("ShapeNet.json").read_text())
+    assert [(e["taxonomy_id"], e["taxonomy_name"]) for e in split] == [(t, n) for t, (n, _) in FAMILIES.items()]
+    assert resolve_category("table") == "04379243" and resolve_category("02691156") == "02691156"
+    with pytest.raises(ValueError, match="chair"):
+        resolve_category("armchair")
+
+
+@pytest.mark.parametrize("tax", list(FAMILIES))
+def test_every_category_is_normalised_varied_and_thick_enough(tax):
+    variants = set()
+    for i in range(12):
+        shape = build_shape(tax, np.random.default_rng([i, int(tax)]))
+        lo, hi = shape.bounds()
+        assert np.allclose((lo + hi) / 2, 0.0, atol=1e-9), "bounding box centred on the origin"
+        assert np.isclose(np.linalg.norm(hi - lo), 1.0, atol=1e-9), "bounding-box diagonal 1"
+        assert min(p.min_width() for p in shape.parts) >= MIN_WIDTH - 1e-9
+        assert len(shape.parts) >= 2
+        variants.add(shape.variant)
+    assert len(variants) >= 3, f"{FAMILIES[tax][0]}: only {variants}"
+
+
+def test_voxel_union_is_exact_where_parts_overlap():
+    parts = (
+        box((0.0, 0.0, 0.0), (0.6, 0.2, 0.2), rot=rot_y(30.0)),
+        box((0.1, 0.05, 0.0), (0.2, 0.5, 0.3), rot=rot_x(20.0)),
+        box((-0.2, -0.1, 0.0), (0.3, 0.3, 0.3)),  # axis-aligned: the separable path
+        cylinder((-0.3, -0.3, -0.2), (0.3, 0.3, 0.2), 0.05),
+    )
+    shape = Shape("03001627", "chair", "test", parts)
+    occ, scale, _ = voxelize(shape)
+    reference = np.zeros_like(occ)
+    for p in parts:
+        reference |= part_occupancy_bruteforce(p, scale)
+    assert np.array_equal(occ, reference)
+    # Where two parts overlap, ray parity on their concatenated mesh sees two crossings (outside);
+    # the union must keep those voxels.
+    overlap = part_occupancy(parts[0], scale) & part_occupancy(parts[1], scale)
+    assert overlap.sum() > 10 and occ[overlap].all()
+
+
+@pytest.mark.parametrize("tax", list(FAMILIES))
+def test_fast_voxeliser_equals_the_definition(tax):
+    shape = build_shape(tax, np.random.default_rng([99, int(tax)]))
+    occ, scale, translate = voxelize(shape)
+    reference = np.zeros_like(occ)
+    for p in shape.parts:
+        reference |= part_occupancy_bruteforce(p, scale)
+    assert np.array_equal(occ, reference)
+    lo, hi = shape.bounds()
+    assert np.isclose(scale, (hi - lo).max(), rtol=1e-5) and np.allclose(translate, lo)
+    assert occ.any(axis=(1, 2))[[0, -1]].all() or occ.any(axis=(0, 2))[[0, -1]].all() \
+        or occ.any(axis=(0, 1))[[0, -1]].all(), "the longest side spans the grid, as binvox does"
+
+
+def test_thin_parts_survive_voxelisation():
+    rng = np.random.default_rng(0)
+    for _ in range(20):
+        d = rng.normal(size=3)
+        d /= np.linalg.norm(d)
+        rod = Frustum(-0.4 * d, 0.4 * d, MIN_WIDTH / 2, MIN_WIDTH / 2)
+        occ = part_occupancy(rod, scale=1.0)
+        _, n = ndimage.label(occ, structure=np.ones((3, 3, 3)))
+        assert n == 1, "a rod one voxel thin stays one connected piece"
+        assert np.ptp(np.argwhere(occ), axis=0).max() >= int(0.8 * np.abs(d).max() * 32) - 1
+    for tax in FAMILIES:
+        shape = build_shape(tax, np.random.default_rng([1, int(tax)]))
+        occ, scale, _ = voxelize(shape)
+        for part in shape.parts:
+            assert part_occupancy_bruteforce(part, scale).any(), f"{shape.variant}: a part left no voxel"
+
+
+def test_dataset_layout_and_check(dataset, sample_root):
+    assert check_dataset(dataset) == []
+    real = next((sample_root / "ShapeNetRendering").glob("*/*/rendering"))
+    line = re.compile(r"^\d+(\.\d+)? \d+(\.\d+)? 0 0\.\d+ 25$")
+    split = json.loads((dataset / "ShapeNet.json").read_text())
+    assert [e["taxonomy_id"] for e in split] == list(FAMILIES)
+    for tax, mid in _objects(dataset):
+        directory = dataset / "ShapeNetRendering" / tax / mid / "rendering"
+        assert re.fullmatch(r"[0-9a-f]{32}", mid)
+        assert (directory / "renderings.txt").read_text() == (real / "renderings.txt").read_text()
+        text = (directory / "rendering_metadata.txt").read_text()
+        assert text.endswith("\n") and all(line.match(x) for x in text.splitlines())
+        meta = read_metadata(directory / "rendering_metadata.txt")
+        assert ((meta[:, 0] >= 0) & (meta[:, 0] < 360)).all() and ((meta[:, 1] >= 25) & (meta[:, 1] < 30)).all()
+        assert ((meta[:, 3] >= 0.65) & (meta[:, 3] < 0.95)).all() and (meta[:, 4] == 25).all()
+        with Image.open(directory / "00.png") as im:
+            assert im.mode == "RGBA" and im.size == (137, 137)
+        vox = read_binvox(dataset / "ShapeNetVox32" / tax / mid / "model.binvox")
+        assert vox.dims == (32, 32, 32) and 0.5 < vox.scale < 1.0
+        assert np.isclose(vox.translate[1], -0.5 * (np.ptp(np.argwhere(vox.occupancy)[:, 1]) + 1) * vox.scale / 32,
+                          atol=vox.scale / 32)
+
+
+def test_split_is_70_10_20_and_deterministic():
+    ids = [f"{i:02d}" for i in range(10)]
+    s = gen.split_ids(ids, seed=3, taxonomy_id="03001627")
+    assert [len(s[k]) for k in ("train", "val", "test")] == [7, 1, 2]
+    assert sorted(s["train"] + s["val"] + s["test"]) == ids
+    assert s == gen.split_ids(ids, seed=3, taxonomy_id="03001627") != gen.split_ids(ids, 4, "03001627")
+    assert [len(v) for v in gen.split_ids(ids[:3], 0, "03001627").values()] == [1, 1, 1]
+
+
+def _object_ious(root: Path, tax: str, mid: str) -> float:
+    meta, images = _views(root, tax, mid)
+    vox = read_binvox(root / "ShapeNetVox32" / tax / mid / "model.binvox")
+    return float(np.mean([silhouette_iou(voxel_silhouette(vox.occupancy, vox.scale, camera_from_metadata(*m)),
+                                         im[..., 3] > 0) for m, im in zip(meta, images, strict=True)]))
+
+
+def test_silhouettes_match_voxels_as_in_the_real_data(dataset):
+    """The silhouette test of the real sample (test_data_camera) on the written files."""
+    ious = {}
+    for tax, mid in _objects(dataset):
+        ious[(FAMILIES[tax][0], mid)] = _object_ious(dataset, tax, mid)
+    print({k[0]: round(v, 3) for k, v in ious.items()})
+    for (name, mid), iou in ious.items():
+        assert iou >= (0.75 if name in THIN else 0.85), f"{name} {mid}: mean IoU {iou:.3f}"
+    assert np.mean(list(ious.values())) >= 0.86
+    tax, mid = next(_objects(dataset))
+    meta, images = _views(dataset, tax, mid)
+    vox = read_binvox(dataset / "ShapeNetVox32" / tax / mid / "model.binvox")
+    mirrored = np.mean([silhouette_iou(voxel_silhouette(vox.occupancy, vox.scale, camera_from_metadata(-m[0], *m[1:])),
+                                       im[..., 3] > 0) for m, im in zip(meta, images, strict=True)])
+    assert mirrored < 0.7
+
+
+def test_registration_is_exact_on_a_fine_grid():
+    """At 128³ every category matches its renders: what the 32³ test loses on thin objects is
+    quantisation of the grid, not a misregistered camera or voxel convention."""
+    renderer = Renderer()
+    try:
+        for tax in FAMILIES:
+            shape_rng, view_rng = gen.object_seeds(0, tax, 0)
+            shape = build_shape(tax, shape_rng)
+            cams = [camera_from_metadata(*m) for m in gen.sample_views(view_rng)[:6]]
+            images = renderer.render(shape.mesh(), cams)
+            occ, scale, _ = voxelize(shape, dims=128)
+            occ &= ~ndimage.binary_erosion(occ)  # the interior adds nothing to a silhouette
+            iou = np.mean([silhouette_iou(voxel_silhouette(occ, scale, c, shrink=0.3 / 4), im[..., 3] > 0)
+                           for c, im in zip(cams, images, strict=True)])
+            assert iou >= 0.88, f"{FAMILIES[tax][0]}: {iou:.3f}"
+    finally:
+        renderer.release()
+
+
+def test_render_statistics_in_the_real_range(dataset):
+    """Figures of /work/shared/data/README.md (13 real objects): bbox side 93 px (73-110), coverage
+    0.16 (0.05-0.24), partial-alpha fraction 0.21 (0.10-0.38), mean grey 132 (81-189)."""
+    per_object = []
+    for tax, mid in _objects(dataset):
+        _, images = _views(dataset, tax, mid)
+        alpha = images[..., 3].astype(int)
+        obj = alpha > 0
+        assert (images[~obj][:, :3] == 0).all(), "fully transparent pixels are black"
+        partial = obj & (alpha < 255)
+        assert len(np.unique(alpha[partial])) > 30, "antialiased edges"
+        rgb = images[..., :3].astype(float).mean(-1)
+        assert rgb[partial].mean() > 0.6 * rgb[alpha == 255].mean(), "edge colours are not premultiplied"
+        sides = [max(np.ptp(np.nonzero(m)[0]), np.ptp(np.nonzero(m)[1])) + 1 for m in obj]
+        per_object.append([np.mean(sides), obj.mean(), partial.sum() / obj.sum(), rgb[alpha == 255].mean()])
+    per_object = np.array(per_object)
+    side, cover, edge, grey = per_object.mean(axis=0)
+    assert 80 <= side <= 105 and 0.1 <= cover <= 0.22 and 0.12 <= edge <= 0.32 and 90 <= grey <= 170
+    assert per_object[:, 0].min() >= 55 and per_object[:, 0].max() <= 125
+    assert per_object[:, 1].min() >= 0.02 and per_object[:, 1].max() <= 0.4
+    assert per_object[:, 2].min() >= 0.05 and per_object[:, 2].max() <= 0.6
+
+
+def test_same_arguments_same_bytes_with_any_worker_count(dataset, tmp_path):
+    one = gen.generate_dataset(tmp_path / "one", per_category=2, seed=0, categories=SUBSET, progress=False)
+    two = gen.generate_dataset(tmp_path / "two", per_category=2, seed=0, workers=2, categories=SUBSET,
+                               progress=False)
+    assert _files(one, skip=()) == _files(two, skip=())
+    full = _files(dataset)
+    assert all(full[k] == v for k, v in _files(one).items()), "an object does not depend on the others"
+
+
+def test_interrupted_run_resumes(tmp_path, monkeypatch):
+    reference = _files(gen.generate_dataset(tmp_path / "ref", 2, seed=5, categories=SUBSET, progress=False), ())
+    out = tmp_path / "run"
+    real_write, calls = gen.write_object, []
+
+    def dying_write(*args, **kwargs):
+        if len(calls) == 3:
+            raise KeyboardInterrupt
+        calls.append(args[3])
+        return real_write(*args, **kwargs)
+
+    monkeypatch.setattr(gen, "write_object", dying_write)
+    with pytest.raises(KeyboardInterrupt):
+        gen.generate_dataset(out, 2, seed=5, categories=SUBSET, progress=False)
+    monkeypatch.setattr(gen, "write_object", real_write)
+    assert len(list((out / "ShapeNetVox32").glob("*/*/model.binvox"))) == 3
+    assert not (out / "ShapeNet.json").exists()
+    done = {p: p.stat().st_mtime_ns for p in (out / "ShapeNetRendering").rglob("*.png")}
+    # A crash between the two renames leaves renders without voxels, and a half-written temp dir.
+    tax, mid = gen.resolve_category(SUBSET[1]), gen.model_id(5, gen.resolve_category(SUBSET[1]), 0)
+    half = out / "ShapeNetRendering" / tax / mid / "rendering"
+    half.mkdir(parents=True)
+    (half / "00.png").write_bytes(b"junk")
+    (out / gen.TMP_DIR / "stale").mkdir(parents=True)
+
+    gen.generate_dataset(out, 2, seed=5, categories=SUBSET, progress=False)
+    assert _files(out, skip=()) == reference
+    assert all(p.stat().st_mtime_ns == t for p, t in done.items()), "finished objects are not rewritten"
+
+
+def test_no_rendering_backend_is_a_clear_error(tmp_path, monkeypatch):
+    import moderngl
+
+    def no_gl(*args, **kwargs):
+        raise Exception("libEGL not found")
+
+    monkeypatch.setattr(moderngl, "create_standalone_context", no_gl)
+    with pytest.raises(RenderBackendError, match="EGL"):
+        Renderer()
+    with pytest.raises(RenderBackendError):
+        gen.generate_dataset(tmp_path / "x", 1, seed=0, categories=["chair"], progress=False)
+    assert not list((tmp_path / "x").rglob("*.png"))
+
+
+def test_bad_arguments():
+    with pytest.raises(ValueError, match="per_category"):
+        gen.generate_dataset("unused", 0, seed=0)
+    with pytest.raises(ValueError, match="unknown category"):
+        gen.generate_dataset("unused", 1, seed=0, categories=["spaceship"])
+    assert rot_z(90.0) @ np.array([1.0, 0.0, 0.0]) == pytest.approx([0.0, 1.0, 0.0])
