@@ -146,6 +146,10 @@ def main() -> int:
         f"Command: `{result['command']}`. 8 random views, training augmentations, batch 32, shuffled,",
         f"{args.workers} DataLoader workers (started each epoch, start-up included); best of {args.epochs} "
         "epochs after a warm-up epoch. Target ≥ 150 objects/s at 128².",
+        "Procedural data: the train split of a root made by `volt3d data generate --out /tmp/gen_bench "
+        "--per-category 62 --seed 1 --workers 2`."
+        if args.root is not None
+        else "",
         "",
         "objects/s is wall-clock on this machine as it was (shared: see the load average); objects per",
         "CPU-second counts the CPU time of the main process and the workers, a load-independent figure",

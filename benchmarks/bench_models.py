@@ -184,8 +184,8 @@ def params_table() -> str:
     return "\n".join(lines)
 
 
-def run_worker(args: list[str]) -> dict:
-    cmd = [sys.executable, __file__, "--worker", *args]
+def run_worker(args: list[str], threads: int | None = None) -> dict:
+    cmd = [sys.executable, __file__, *(["--threads", str(threads)] if threads else []), "--worker", *args]
     proc = subprocess.run(cmd, capture_output=True, text=True)
     if proc.returncode:
         tail = proc.stderr.strip().splitlines()
@@ -266,10 +266,14 @@ def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--worker", nargs="+", help=argparse.SUPPRESS)
     parser.add_argument("--models", nargs="*", default=None, help="models to run (default: all registered)")
+    parser.add_argument("--threads", type=int, default=None,
+                        help="torch threads in every worker (default: torch's own, one per core)")
     parser.add_argument("--params", action="store_true", help="print the parameter tables only (seconds)")
     parser.add_argument("--out", type=Path, default=Path(__file__).resolve().parent / "models",
                         help="output stem: writes STEM.json and STEM.md")
     args = parser.parse_args()
+    if args.threads:
+        torch.set_num_threads(args.threads)
     if args.worker:
         kind, *rest = args.worker
         result = {"infer": lambda: worker_infer(*rest), "train": lambda: worker_train(*rest),
@@ -285,10 +289,11 @@ def main() -> None:
                              "torch": torch.__version__, "cpu_count": os.cpu_count()},
                  "matmul_n": 2048}
     t0 = time.time()
-    res["matmul_gflop_per_s"] = run_worker(["matmul"])
-    res["inference"] = [run_worker(["infer", n, p]) for n in names for p in ("small", "paper")]
-    res["training"] = [run_worker(["train", n]) for n in names]
-    res["evolt_vs_pix2vox_a"] = run_worker(["compare", "evolt", "pix2vox_a"])
+    th = args.threads
+    res["matmul_gflop_per_s"] = run_worker(["matmul"], th)
+    res["inference"] = [run_worker(["infer", n, p], th) for n in names for p in ("small", "paper")]
+    res["training"] = [run_worker(["train", n], th) for n in names]
+    res["evolt_vs_pix2vox_a"] = run_worker(["compare", "evolt", "pix2vox_a"], th)
     res["loadavg_end"] = [round(v, 2) for v in os.getloadavg()]
     res["wall_seconds"] = time.time() - t0
     train = [r for r in res["training"] if "error" not in r]

@@ -107,6 +107,10 @@ def test_clear_errors(run, data, tmp_path, capsys):
 
 
 def test_help_is_complete(capsys):
+    from volt3d import engine
+    from volt3d.cli import engine as cli_engine
+
+    assert cli_engine.EVAL_VIEWS == engine.EVAL_VIEWS
     for cmd in ("train", "evaluate", "analyze", "report", "demo"):
         with pytest.raises(SystemExit):
             main([cmd, "--help"])

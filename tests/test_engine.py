@@ -234,3 +234,19 @@ def _free_port() -> int:
     with socket.socket() as s:
         s.bind(("127.0.0.1", 0))
         return s.getsockname()[1]
+
+
+def test_config_layers_file_then_overrides(tmp_path):
+    """Preset, then YAML, then key=value (dotted keys merge into mappings); types follow the fields."""
+    path = tmp_path / "cfg.yaml"
+    path.write_text("preset: paper\nlr: 2.0e-4\nmodel_overrides: {enc_layers: 6, d: 256}\n"
+                    "n_views_range: [1, 8]\n")
+    overrides = ["model_overrides.enc_layers=8", "time_budget_minutes=1", "bf16=false"]
+    cfg = load_train_config(None, path, overrides)
+    assert cfg.preset == "paper" and cfg.batch_size == 64 and cfg.lr == 2e-4  # paper preset, then the file
+    assert cfg.model_overrides == {"enc_layers": 8, "d": 256}
+    assert cfg.n_views_range == (1, 8) and isinstance(cfg.time_budget_minutes, float) and cfg.bf16 is False
+    with pytest.raises(KeyError, match="unknown config key 'lrr'"):
+        load_train_config(None, None, ["lrr=1"])
+    with pytest.raises(ValueError, match="n_views_range"):
+        load_train_config(None, None, ["n_views_range=[5,2]"])

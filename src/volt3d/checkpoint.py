@@ -202,6 +202,8 @@ def save_checkpoint(path: str | Path, model: nn.Module, meta: dict[str, Any], *,
 def update_meta(path: str | Path, **changes: Any) -> dict[str, Any]:
     """Atomically update keys of a checkpoint's meta.json (e.g. the threshold chosen on val)."""
     _, meta_path = resolve(path)
+    if not meta_path.is_file():
+        raise FileNotFoundError(f"checkpoint {path} has no meta file {meta_path} to update")
     meta = json.loads(meta_path.read_text())
     meta.update(changes)
     atomic_write_json(meta_path, meta)

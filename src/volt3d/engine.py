@@ -426,7 +426,8 @@ def train(cfg: TrainConfig, *, resume: bool = False, command: str | Sequence[str
     budget = cfg.time_budget_minutes * 60 if cfg.time_budget_minutes else None
     start, elapsed0 = time.perf_counter(), state.elapsed
     log = _RunLog(run, tensorboard=cfg.tensorboard) if info.main else None
-    bar = tqdm(total=cfg.max_steps or cfg.epochs * steps_per_epoch, initial=state.step, unit="step",
+    total = cfg.max_steps or (None if budget else cfg.epochs * steps_per_epoch)
+    bar = tqdm(total=total, initial=state.step, unit="step",
                disable=not (info.main and cfg.progress), dynamic_ncols=True)
 
     def clock(s: LoopState) -> None:
@@ -609,8 +610,11 @@ def evaluate(checkpoint: str | Path, data_root: str | Path, split_file: str | Pa
                "threshold_source": source, "thresholds": list(thresholds), "val_views": val_views,
                "val_iou": val_iou, "data_root": str(data_root), "per_view": per_view}
     if source == "val":
-        update_meta(checkpoint, threshold=threshold, threshold_source="val",
-                    metrics={**meta.get("metrics", {}), "val_iou": val_iou, "val_views": val_views})
+        try:
+            update_meta(checkpoint, threshold=threshold, threshold_source="val",
+                        metrics={**meta.get("metrics", {}), "val_iou": val_iou, "val_views": val_views})
+        except FileNotFoundError as e:  # a legacy .pth with its meta inside: nothing to update
+            warnings.warn(f"threshold not stored: {e}", RuntimeWarning, stacklevel=2)
     out = Path(out) if out is not None else eval_dir(checkpoint)
     atomic_write_json(out / "results.json", results)
     from volt3d.report import results_tables

@@ -8,7 +8,8 @@ import shlex
 import time
 from pathlib import Path
 
-from volt3d.engine import EVAL_VIEWS
+# volt3d.engine.EVAL_VIEWS, repeated so that building the parser does not import torch.
+EVAL_VIEWS = (1, 2, 3, 4, 5, 8, 12, 16, 20, 24)
 
 TRAIN_EPILOG = """\
 Configuration, in order: the training preset named by --preset (small | paper), the run's saved
@@ -193,7 +194,11 @@ def _export_example(checkpoint: Path, data: Path, run: Path, n_views: int) -> Pa
     grid = model.reconstruct(images)
     np.save(run / f"reconstruction_{t}_{m}.npy", grid)
     path = run / f"reconstruction_{t}_{m}.glb"
-    inference.save(grid, path, threshold=model.threshold)
+    try:
+        inference.save(grid, path, threshold=model.threshold)
+    except ValueError as e:  # e.g. nothing above the threshold: keep the probabilities only
+        print(f"no mesh for test object {t}/{m}: {e}")
+        return path.with_suffix(".npy")
     print(f"reconstruction of test object {t}/{m} from {len(images)} views: {path}")
     return path
 
@@ -202,6 +207,10 @@ def cmd_demo(args: argparse.Namespace) -> int:
     t = time.perf_counter()
     report = run_demo(Path(args.out), per_category=args.per_category, minutes=args.minutes,
                       workers=args.workers, seed=args.seed, views=args.views)
+    results = json.loads((Path(args.out) / "evolt-small" / "eval" / "results.json").read_text())
+    m = str(max(args.views))
+    print(f"EVolT-small, test IoU at {m} views: {results['per_view'][m]['iou']:.4f} (threshold "
+          f"{results['threshold']} chosen on val), F-Score@1%: {results['per_view'][m]['fscore']:.4f}")
     print(f"demo finished in {(time.perf_counter() - t) / 60:.1f} min; report: {report}")
     return 0
 

@@ -85,26 +85,31 @@ def write_object(renderer, out_dir: Path, taxonomy_id: str, index: int, seed: in
     images = renderer.render(shape.mesh(), cameras)
     occupancy, scale, translate = voxelize(shape)
 
-    tmp = out_dir / TMP_DIR / f"{taxonomy_id}-{mid}"
-    if tmp.exists():
-        shutil.rmtree(tmp)
-    rendering = tmp / "render" / "rendering"
+    tmp_render = out_dir / TMP_DIR / f"{taxonomy_id}-{mid}.render"
+    tmp_vox = out_dir / TMP_DIR / f"{taxonomy_id}-{mid}.vox"
+    for tmp in (tmp_render, tmp_vox):
+        if tmp.exists():
+            shutil.rmtree(tmp)
+    rendering = tmp_render / "rendering"
     rendering.mkdir(parents=True)
     names = [f"{v:02d}.png" for v in range(len(rows))]
     for name, image in zip(names, images, strict=True):
         Image.fromarray(image, mode="RGBA").save(rendering / name, format="PNG", compress_level=1)
     (rendering / "renderings.txt").write_text("".join(f"{n}\n" for n in names))
     (rendering / "rendering_metadata.txt").write_text(format_metadata(rows))
-    (tmp / "vox").mkdir()
-    write_binvox(tmp / "vox" / "model.binvox", occupancy, scale=_six_digits(scale),
-                 translate=tuple(_six_digits(t) for t in translate))
+    tmp_vox.mkdir()
+    write_binvox(
+        tmp_vox / "model.binvox",
+        occupancy,
+        scale=_six_digits(scale),
+        translate=tuple(_six_digits(t) for t in translate),
+    )
 
-    for src, dst in ((tmp / "render", render_dst), (tmp / "vox", vox_dst)):
+    for src, dst in ((tmp_render, render_dst), (tmp_vox, vox_dst)):
         if dst.exists():
             shutil.rmtree(dst)
         dst.parent.mkdir(parents=True, exist_ok=True)
         os.replace(src, dst)
-    shutil.rmtree(tmp)
     return mid
 
 
@@ -118,8 +123,8 @@ def split_ids(ids: Sequence[str], seed: int, taxonomy_id: str) -> dict[str, list
     shuffled = [ids[i] for i in perm]
     return {
         "train": sorted(shuffled[:n_train]),
-        "val": sorted(shuffled[n_train:n_train + n_val]),
-        "test": sorted(shuffled[n_train + n_val:]),
+        "val": sorted(shuffled[n_train : n_train + n_val]),
+        "test": sorted(shuffled[n_train + n_val :]),
     }
 
 
@@ -168,10 +173,16 @@ def generate_dataset(
     if (out / TMP_DIR).exists():
         shutil.rmtree(out / TMP_DIR)
     ids = {t: [model_id(seed, t, i) for i in range(per_category)] for t in taxa}
-    todo = [(str(out), t, i, seed) for t in taxa for i in range(per_category)
-            if not (out / "ShapeNetVox32" / t / ids[t][i] / "model.binvox").is_file()]
+    todo = [
+        (str(out), t, i, seed)
+        for t in taxa
+        for i in range(per_category)
+        if not (out / "ShapeNetVox32" / t / ids[t][i] / "model.binvox").is_file()
+    ]
     total = len(taxa) * per_category
-    bar = tqdm(total=total, initial=total - len(todo), unit="obj", desc="procedural ShapeNet", disable=not progress)
+    bar = tqdm(
+        total=total, initial=total - len(todo), unit="obj", desc="procedural ShapeNet", disable=not progress
+    )
     try:
         if workers == 1 or len(todo) <= 1:
             renderer = Renderer() if todo else None

@@ -27,8 +27,8 @@ def grey(rng: np.random.Generator, lo: float = 0.15, hi: float = 0.95) -> RGB:
 def colour(rng: np.random.Generator) -> RGB:
     """A flat colour: any hue, moderate saturation and value (leather, painted metal, plastic)."""
     h = rng.uniform(0.0, 1.0)
-    s = rng.uniform(0.2, 0.7)
-    v = rng.uniform(0.25, 0.8)
+    s = rng.uniform(0.15, 0.6)
+    v = rng.uniform(0.25, 0.75)
     return tuple(float(c) for c in colorsys.hsv_to_rgb(h, s, v))
 
 

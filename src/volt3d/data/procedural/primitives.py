@@ -62,12 +62,14 @@ class Hull:
     color: tuple[float, float, float] = (0.6, 0.6, 0.6)
 
     @cached_property
-    def _hull(self) -> ConvexHull:
-        return ConvexHull(np.asarray(self.points, dtype=np.float64))
+    def _facets(self) -> tuple[np.ndarray, np.ndarray]:
+        """(simplices (F, 3), facet equations (F, 4) with unit normals) of the hull."""
+        hull = ConvexHull(np.asarray(self.points, dtype=np.float64))
+        return hull.simplices, hull.equations
 
     @cached_property
     def _planes(self) -> np.ndarray:
-        eq = self._hull.equations
+        eq = self._facets[1]
         _, keep = np.unique(np.round(eq, 9), axis=0, return_index=True)
         return eq[np.sort(keep)]
 
@@ -90,10 +92,14 @@ class Hull:
         return self.bound(p) <= 1e-9
 
     def mesh(self) -> Mesh:
-        hull = self._hull
-        pts = hull.points
-        tri = hull.simplices.copy()
-        normals = hull.equations[:, :3]
+        return self._mesh
+
+    @cached_property
+    def _mesh(self) -> Mesh:
+        simplices, equations = self._facets
+        pts = np.asarray(self.points, dtype=np.float64)
+        tri = simplices.copy()
+        normals = equations[:, :3]
         cross = np.cross(pts[tri[:, 1]] - pts[tri[:, 0]], pts[tri[:, 2]] - pts[tri[:, 0]])
         flip = (cross * normals).sum(axis=1) < 0
         tri[flip] = tri[flip][:, ::-1]
@@ -110,7 +116,13 @@ class Hull:
         return float((proj.max(axis=0) - proj.min(axis=0)).min())
 
     def transform(self, R: np.ndarray, t=(0.0, 0.0, 0.0), s: float = 1.0) -> Hull:
-        return Hull(s * np.asarray(self.points) @ np.asarray(R).T + np.asarray(t), self.color)
+        """The hull under x -> s R x + t (R orthogonal, s > 0); its facets carry over, not recomputed."""
+        R, t = np.asarray(R, dtype=np.float64), np.asarray(t, dtype=np.float64)
+        out = Hull(s * np.asarray(self.points) @ R.T + t, self.color)
+        simplices, eq = self._facets
+        normals = eq[:, :3] @ R.T
+        out.__dict__["_facets"] = (simplices, np.c_[normals, s * eq[:, 3] - normals @ t])
+        return out
 
     def thickened(self, width: float) -> Hull:
         """The hull stretched about its centre along its thinnest facet normal to at least ``width``."""
@@ -170,6 +182,10 @@ class Frustum:
         return center + radius * (np.cos(ang)[:, None] * a + np.sin(ang)[:, None] * b)
 
     def mesh(self) -> Mesh:
+        return self._mesh
+
+    @cached_property
+    def _mesh(self) -> Mesh:
         u, length = self._axis
         a, b = _perpendicular_frame(u)
         p0, p1 = np.asarray(self.p0, dtype=np.float64), np.asarray(self.p1, dtype=np.float64)
@@ -188,7 +204,11 @@ class Frustum:
             verts.append(v)
             norms.append(nm)
 
-        add(np.concatenate([p0 + self.r0 * radial, p1 + self.r1 * radial]), np.concatenate([side_n, side_n]), quads)
+        add(
+            np.concatenate([p0 + self.r0 * radial, p1 + self.r1 * radial]),
+            np.concatenate([side_n, side_n]),
+            quads,
+        )
         if self.wall is None:
             for c, r, sign in ((p0, self.r0, -1.0), (p1, self.r1, 1.0)):
                 if r <= 0:
@@ -198,7 +218,11 @@ class Frustum:
                 add(ring, np.tile(sign * u, (n + 1, 1)), fan if sign > 0 else fan[:, ::-1])
         else:
             q0, q1 = max(self.r0 - self.wall, 0.0), max(self.r1 - self.wall, 0.0)
-            add(np.concatenate([p0 + q0 * radial, p1 + q1 * radial]), -np.concatenate([side_n, side_n]), quads[:, ::-1])
+            add(
+                np.concatenate([p0 + q0 * radial, p1 + q1 * radial]),
+                -np.concatenate([side_n, side_n]),
+                quads[:, ::-1],
+            )
             for c, r, q, sign in ((p0, self.r0, q0, -1.0), (p1, self.r1, q1, 1.0)):
                 rim = np.concatenate([c + r * radial, c + q * radial])
                 add(rim, np.tile(sign * u, (2 * n, 1)), quads)
@@ -224,8 +248,12 @@ class Frustum:
         scale = max(0.5 * width / max(self.r0, self.r1), 1.0)
         grow = 0.5 * max(width - length, 0.0) * u
         return dataclasses.replace(
-            self, p0=np.asarray(self.p0) - grow, p1=np.asarray(self.p1) + grow, r0=self.r0 * scale,
-            r1=self.r1 * scale, wall=None if self.wall is None else max(self.wall, width),
+            self,
+            p0=np.asarray(self.p0) - grow,
+            p1=np.asarray(self.p1) + grow,
+            r0=self.r0 * scale,
+            r1=self.r1 * scale,
+            wall=None if self.wall is None else max(self.wall, width),
         )
 
     def transform(self, R: np.ndarray, t=(0.0, 0.0, 0.0), s: float = 1.0) -> Frustum:
@@ -260,10 +288,16 @@ class Ellipsoid:
         return self.bound(p) <= 0.0
 
     def mesh(self) -> Mesh:
+        return self._mesh
+
+    @cached_property
+    def _mesh(self) -> Mesh:
         theta = np.linspace(0.0, np.pi, self.rings + 1)
         phi = np.linspace(0.0, 2 * np.pi, self.segments, endpoint=False)
         th, ph = np.meshgrid(theta, phi, indexing="ij")
-        sphere = np.stack([np.sin(th) * np.cos(ph), np.cos(th), np.sin(th) * np.sin(ph)], axis=-1).reshape(-1, 3)
+        sphere = np.stack([np.sin(th) * np.cos(ph), np.cos(th), np.sin(th) * np.sin(ph)], axis=-1).reshape(
+            -1, 3
+        )
         radii, rot = np.asarray(self.radii, dtype=np.float64), np.asarray(self.rot)
         verts = (sphere * radii) @ rot.T + np.asarray(self.center)
         normals = _unit((sphere / radii) @ rot.T)
@@ -317,10 +351,13 @@ def prism(outline, z0: float, z1: float, color=(0.6, 0.6, 0.6)) -> Hull:
 
 
 def cylinder(p0, p1, r: float, color=(0.6, 0.6, 0.6), segments: int = 16) -> Frustum:
-    return Frustum(np.asarray(p0, dtype=np.float64), np.asarray(p1, dtype=np.float64), r, r, color, None, segments)
+    return Frustum(
+        np.asarray(p0, dtype=np.float64), np.asarray(p1, dtype=np.float64), r, r, color, None, segments
+    )
 
 
-def transform_parts(parts: list, R: np.ndarray = np.eye(3), t=(0.0, 0.0, 0.0), s: float = 1.0) -> list:
+def transform_parts(parts: list, R: np.ndarray | None = None, t=(0.0, 0.0, 0.0), s: float = 1.0) -> list:
+    R = np.eye(3) if R is None else R
     return [p.transform(R, t, s) for p in parts]
 
 
@@ -329,9 +366,11 @@ def mirror_z(parts: list) -> list:
     out = []
     for p in parts:
         if isinstance(p, Hull):
-            out.append(Hull(np.asarray(p.points) * [1.0, 1.0, -1.0], p.color))
+            out.append(p.transform(np.diag([1.0, 1.0, -1.0])))
         elif isinstance(p, Frustum):
-            out.append(dataclasses.replace(p, p0=np.asarray(p.p0) * [1, 1, -1], p1=np.asarray(p.p1) * [1, 1, -1]))
+            out.append(
+                dataclasses.replace(p, p0=np.asarray(p.p0) * [1, 1, -1], p1=np.asarray(p.p1) * [1, 1, -1])
+            )
         else:
             rot = np.diag([1.0, 1.0, -1.0]) @ np.asarray(p.rot)
             out.append(dataclasses.replace(p, center=np.asarray(p.center) * [1, 1, -1], rot=rot))

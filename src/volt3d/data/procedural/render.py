@@ -9,8 +9,10 @@ How: all views of an object are drawn in one instanced call, each into its own t
 highlight, smooth or flat normals as the parts give them, lit on both sides). One pass then filters
 each pixel with a box ``1 + 2 * spread / supersample`` pixels wide, as bilinear fetches of 2 x 2
 texel blocks, and un-premultiplies; the atlas is read back once. Blender's pixel filter (the R2N2
-renders) is wider than one pixel; ``spread = 1`` at ``supersample = 3`` (a 1.67 px box) gives the
-real renders' fraction of partially covered object pixels. Tiles are separated by a transparent
+renders) is wider than one pixel; the defaults ``supersample = 2, spread = 1`` (a 2 px box over
+4 x 4 supersamples, 17 coverage levels) give about the real renders' fraction of partially covered
+object pixels (0.23 against 0.21 measured on real renders) in less than half the CPU time of
+supersampling 4 x 4. Tiles are separated by a transparent
 gutter so that no filter reaches into a neighbour's view.
 
 The camera is ``volt3d.data.camera``'s R2N2 camera, so a render and the voxel grid line up exactly
@@ -163,12 +165,14 @@ def gl_matrices(camera: Camera, image_size: int) -> tuple[np.ndarray, np.ndarray
     K = camera.K * (image_size / camera.image_size)
     K[2, 2] = 1.0
     S = float(image_size)
-    proj = np.array([
-        [2 * K[0, 0] / S, 0.0, 2 * K[0, 2] / S - 1, 0.0],
-        [0.0, 2 * K[1, 1] / S, 2 * K[1, 2] / S - 1, 0.0],
-        [0.0, 0.0, (FAR + NEAR) / (FAR - NEAR), -2 * FAR * NEAR / (FAR - NEAR)],
-        [0.0, 0.0, 1.0, 0.0],
-    ])
+    proj = np.array(
+        [
+            [2 * K[0, 0] / S, 0.0, 2 * K[0, 2] / S - 1, 0.0],
+            [0.0, 2 * K[1, 1] / S, 2 * K[1, 2] / S - 1, 0.0],
+            [0.0, 0.0, (FAR + NEAR) / (FAR - NEAR), -2 * FAR * NEAR / (FAR - NEAR)],
+            [0.0, 0.0, 1.0, 0.0],
+        ]
+    )
     view = np.eye(4)
     view[:3, :3], view[:3, 3] = camera.R, camera.t
     return (proj @ view).astype(np.float32), view.astype(np.float32)
@@ -214,7 +218,11 @@ class Renderer:
             self.down["hi"], self.down["size"] = 0, image_size
             self.down["pitch"], self.down["gutter"] = float(pitch), float(gutter)
             self.scene["atlas_px"] = tuple(float(a) for a in atlas)
-            self.scene["pitch"], self.scene["gutter"], self.scene["tile_px"] = float(pitch), float(gutter), float(tile)
+            self.scene["pitch"], self.scene["gutter"], self.scene["tile_px"] = (
+                float(pitch),
+                float(gutter),
+                float(tile),
+            )
             # Light directions in camera coordinates (x right, y down, z forward): the key from
             # above, left and behind the camera, the fill from the right; world +Y is set per view.
             self.scene["key_dir"] = _normed([-0.35, -0.8, -0.5])
@@ -226,7 +234,7 @@ class Renderer:
         Returns uint8 (len(cameras), S, S, 4); more than ``MAX_VIEWS`` cameras are drawn in batches.
         """
         if len(cameras) > MAX_VIEWS:
-            chunks = [cameras[i:i + MAX_VIEWS] for i in range(0, len(cameras), MAX_VIEWS)]
+            chunks = [cameras[i : i + MAX_VIEWS] for i in range(0, len(cameras), MAX_VIEWS)]
             return np.concatenate([self.render(mesh, chunk) for chunk in chunks])
         with self.ctx:
             return self._render(mesh, cameras)

@@ -11,11 +11,13 @@ Ids and names are those of the standard split ``volt3d/data/splits/ShapeNet.json
 from __future__ import annotations
 
 import dataclasses
+from functools import cached_property
 
 import numpy as np
 
 from . import shapes_furniture as furniture
 from . import shapes_misc as misc
+from . import shapes_rifle
 from . import shapes_vehicles as vehicles
 from .materials import palette
 from .primitives import Part
@@ -30,7 +32,7 @@ FAMILIES = {
     "03211117": ("display", misc.display),
     "03636649": ("lamp", misc.lamp),
     "03691459": ("speaker", misc.speaker),
-    "04090263": ("rifle", vehicles.rifle),
+    "04090263": ("rifle", shapes_rifle.rifle),
     "04256520": ("sofa", furniture.sofa),
     "04379243": ("table", furniture.table),
     "04401088": ("telephone", misc.telephone),
@@ -52,6 +54,10 @@ class Shape:
 
     def mesh(self) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
         """vertices (V, 3), normals (V, 3), colours (V, 3) and faces (F, 3) of all parts together."""
+        return self._mesh
+
+    @cached_property
+    def _mesh(self) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
         verts, norms, cols, faces, n = [], [], [], [], 0
         for p in self.parts:
             v, nm, f = p.mesh()
@@ -64,7 +70,7 @@ class Shape:
 
     def bounds(self) -> np.ndarray:
         """(2, 3) min and max corner of the triangle mesh."""
-        v = np.concatenate([p.mesh()[0] for p in self.parts])
+        v = self.mesh()[0]
         return np.stack([v.min(axis=0), v.max(axis=0)])
 
 

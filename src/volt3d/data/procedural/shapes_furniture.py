@@ -1,8 +1,8 @@
 """Furniture families: chair, table, bench, sofa, cabinet.
 
 Frame of every builder: +Y up (floor at y = 0), +X is the front (where a sitter's knees point, where
-cabinet doors open), Z is the width. Sizes are in metres before normalisation; thin parts (legs,
-slats, tubes) are kept at least ~2.5 % of the object's largest side so they survive the 32³ grid.
+cabinet doors open), Z is the width. Sizes are in metres before normalisation, which also raises any
+part thinner than ``shapes.MIN_WIDTH`` (about a voxel) to that width.
 """
 
 from __future__ import annotations
@@ -13,7 +13,7 @@ from .materials import Palette
 from .primitives import Frustum, Hull, beam, box, cylinder, rot_z, transform_parts
 
 
-def _choice(rng: np.random.Generator, options: dict[str, float]) -> str:
+def choose(rng: np.random.Generator, options: dict[str, float]) -> str:
     names = list(options)
     p = np.asarray(list(options.values()), dtype=np.float64)
     return names[int(rng.choice(len(names), p=p / p.sum()))]
@@ -21,7 +21,9 @@ def _choice(rng: np.random.Generator, options: dict[str, float]) -> str:
 
 def _leg(rng, top, bottom, t: float, round_: bool, color, taper: float = 1.0):
     if round_:
-        return Frustum(np.asarray(top, float), np.asarray(bottom, float), t / 2, max(t * taper / 2, 0.006), color)
+        return Frustum(
+            np.asarray(top, float), np.asarray(bottom, float), t / 2, max(t * taper / 2, 0.006), color
+        )
     return beam(top, bottom, t, color=color)
 
 
@@ -85,9 +87,11 @@ def _back(rng, style: str, width: float, height: float, t: float, pal: Palette):
     c, frame = pal.main, pal.second
     post = max(t, 0.03)
     if style == "solid":
-        return [_panel(_back_outline(width, height, _choice(rng, {"flat": 0.6, "arch": 0.4})), t, c)]
-    parts = [beam((0, 0, s * (width - post) / 2), (0, height, s * (width - post) / 2), post, color=frame)
-             for s in (-1, 1)]
+        return [_panel(_back_outline(width, height, choose(rng, {"flat": 0.6, "arch": 0.4})), t, c)]
+    parts = [
+        beam((0, 0, s * (width - post) / 2), (0, height, s * (width - post) / 2), post, color=frame)
+        for s in (-1, 1)
+    ]
     rail_h = rng.uniform(0.05, 0.12) * (height / 0.4)
     parts.append(box((0, height - rail_h / 2, 0), (t, rail_h, width), c))
     inner = width - 2 * post
@@ -106,8 +110,8 @@ def _back(rng, style: str, width: float, height: float, t: float, pal: Palette):
 def chair(rng: np.random.Generator, pal: Palette):
     W, D, H = rng.uniform(0.42, 0.62), rng.uniform(0.4, 0.56), rng.uniform(0.38, 0.5)
     T = rng.uniform(0.025, 0.08)
-    base = _choice(rng, {"legs": 0.6, "swivel": 0.18, "sled": 0.12, "pedestal": 0.1})
-    back = _choice(rng, {"solid": 0.5, "slats_v": 0.2, "slats_h": 0.15, "frame": 0.1, "none": 0.05})
+    base = choose(rng, {"legs": 0.6, "swivel": 0.18, "sled": 0.12, "pedestal": 0.1})
+    back = choose(rng, {"solid": 0.5, "slats_v": 0.2, "slats_h": 0.15, "frame": 0.1, "none": 0.05})
     arms = rng.random() < (0.6 if base == "swivel" else 0.3)
     parts = [box((0, H - T / 2, 0), (D, T, W), pal.main)]
     legc = pal.metal if base in ("swivel", "sled") or rng.random() < 0.3 else pal.second
@@ -118,7 +122,7 @@ def chair(rng: np.random.Generator, pal: Palette):
         x, z = D / 2 - lt / 2 - inset, W / 2 - lt / 2 - inset
         parts += _four_legs(rng, x, z, H - T, lt, legc, splay)
         if rng.random() < 0.4:
-            style = _choice(rng, {"box": 0.4, "side": 0.3, "h": 0.3})
+            style = choose(rng, {"box": 0.4, "side": 0.3, "h": 0.3})
             parts += _stretchers(x, z, rng.uniform(0.08, 0.2), lt * 0.7, legc, style)
     elif base == "swivel":
         parts += _swivel_base(rng, H - T, rng.uniform(0.26, 0.34), legc, pal.dark)
@@ -127,13 +131,17 @@ def chair(rng: np.random.Generator, pal: Palette):
         for s in (-1, 1):
             z = s * (W / 2 - r)
             fx, bx = D / 2 - 0.03, -D / 2 + rng.uniform(0.0, 0.05)
-            parts += [cylinder((bx - 0.04, r, z), (fx + 0.04, r, z), r, legc, 10),
-                      cylinder((fx, r, z), (fx - 0.03, H - T, z), r, legc, 10),
-                      cylinder((bx, r, z), (bx + 0.02, H - T, z), r, legc, 10)]
+            parts += [
+                cylinder((bx - 0.04, r, z), (fx + 0.04, r, z), r, legc, 10),
+                cylinder((fx, r, z), (fx - 0.03, H - T, z), r, legc, 10),
+                cylinder((bx, r, z), (bx + 0.02, H - T, z), r, legc, 10),
+            ]
     else:
         foot = rng.uniform(0.2, 0.28)
-        parts += [Frustum(np.array([0, 0, 0.0]), np.array([0, 0.025, 0.0]), foot, foot * 0.9, legc, None, 28),
-                  Frustum(np.array([0, 0.02, 0.0]), np.array([0, H - T, 0.0]), rng.uniform(0.03, 0.09), 0.03, legc)]
+        parts += [
+            Frustum(np.array([0, 0, 0.0]), np.array([0, 0.025, 0.0]), foot, foot * 0.9, legc, None, 28),
+            Frustum(np.array([0, 0.02, 0.0]), np.array([0, H - T, 0.0]), rng.uniform(0.03, 0.09), 0.03, legc),
+        ]
     if back != "none":
         bh, bt = rng.uniform(0.3, 0.58), rng.uniform(0.025, 0.06)
         tilt = rng.uniform(0.0, 18.0)
@@ -153,10 +161,10 @@ def chair(rng: np.random.Generator, pal: Palette):
 
 
 def table(rng: np.random.Generator, pal: Palette):
-    kind = _choice(rng, {"dining": 0.5, "coffee": 0.25, "desk": 0.15, "bar": 0.1})
+    kind = choose(rng, {"dining": 0.5, "coffee": 0.25, "desk": 0.15, "bar": 0.1})
     H = {"dining": (0.68, 0.78), "coffee": (0.32, 0.48), "desk": (0.7, 0.78), "bar": (0.95, 1.1)}[kind]
     H = rng.uniform(*H)
-    top = _choice(rng, {"rect": 0.6, "round": 0.3, "oval": 0.1}) if kind != "desk" else "rect"
+    top = choose(rng, {"rect": 0.6, "round": 0.3, "oval": 0.1}) if kind != "desk" else "rect"
     L = rng.uniform(0.8, 2.0) if kind != "bar" else rng.uniform(0.6, 1.0)
     Dp = rng.uniform(0.5, 1.0) * (0.6 if kind == "desk" else 1.0) + (0.1 if kind == "desk" else 0)
     T = rng.uniform(0.025, 0.07)
@@ -172,9 +180,9 @@ def table(rng: np.random.Generator, pal: Palette):
         pts = np.concatenate([np.c_[ring[:, 0], np.full(40, y), ring[:, 1]] for y in (H - T, H)])
         parts.append(Hull(pts, c))
         Dp, L = 2 * rx, 2 * r
-    base = _choice(rng, {"legs": 0.55, "pedestal": 0.2, "trestle": 0.1, "panel": 0.15})
+    base = choose(rng, {"legs": 0.55, "pedestal": 0.2, "trestle": 0.1, "panel": 0.15})
     if kind == "desk":
-        base = _choice(rng, {"legs": 0.4, "panel": 0.6})
+        base = choose(rng, {"legs": 0.4, "panel": 0.6})
     if top != "rect" and base in ("trestle", "panel"):
         base = "pedestal"
     lt = rng.uniform(0.03, 0.07)
@@ -202,13 +210,17 @@ def table(rng: np.random.Generator, pal: Palette):
             n = int(rng.choice([3, 4, 4]))
             for k in range(n):
                 a = 2 * np.pi * k / n + np.pi / 4
-                parts.append(beam((0, 0.025, 0), (reach * np.cos(a), 0.025, reach * np.sin(a)), 0.05, color=legc))
+                parts.append(
+                    beam((0, 0.025, 0), (reach * np.cos(a), 0.025, reach * np.sin(a)), 0.05, color=legc)
+                )
     elif base == "trestle":
         for s in (-1, 1):
             zz = s * z
-            parts += [box((0, (H - T) / 2, zz), (lt, H - T, lt * 1.2), legc),
-                      box((0, 0.03, zz), (Dp * 0.8, 0.06, lt * 1.4), legc),
-                      box((0, H - T - 0.03, zz), (Dp * 0.8, 0.05, lt * 1.2), legc)]
+            parts += [
+                box((0, (H - T) / 2, zz), (lt, H - T, lt * 1.2), legc),
+                box((0, 0.03, zz), (Dp * 0.8, 0.06, lt * 1.4), legc),
+                box((0, H - T - 0.03, zz), (Dp * 0.8, 0.05, lt * 1.2), legc),
+            ]
         parts.append(box((0, rng.uniform(0.15, 0.35), 0), (lt * 0.8, 0.06, 2 * z), legc))
     else:
         pt = rng.uniform(0.02, 0.05)
@@ -229,7 +241,7 @@ def table(rng: np.random.Generator, pal: Palette):
 def bench(rng: np.random.Generator, pal: Palette):
     L, D, H = rng.uniform(1.0, 2.0), rng.uniform(0.3, 0.55), rng.uniform(0.38, 0.48)
     T = rng.uniform(0.03, 0.07)
-    support = _choice(rng, {"legs": 0.35, "aframe": 0.25, "panels": 0.2, "park": 0.2})
+    support = choose(rng, {"legs": 0.35, "aframe": 0.25, "panels": 0.2, "park": 0.2})
     c, legc = pal.main, pal.second
     parts = []
     if rng.random() < 0.35:
@@ -248,9 +260,11 @@ def bench(rng: np.random.Generator, pal: Palette):
         spread = rng.uniform(0.0, 0.12)
         for s in (-1, 1):
             z = s * zl
-            parts += [beam((D / 2 - lt, H - T, z), (D / 2 - lt + spread, 0, z), lt, color=legc),
-                      beam((-D / 2 + lt, H - T, z), (-D / 2 + lt - spread, 0, z), lt, color=legc),
-                      beam((-D / 2, H * 0.35, z), (D / 2, H * 0.35, z), lt * 0.7, color=legc)]
+            parts += [
+                beam((D / 2 - lt, H - T, z), (D / 2 - lt + spread, 0, z), lt, color=legc),
+                beam((-D / 2 + lt, H - T, z), (-D / 2 + lt - spread, 0, z), lt, color=legc),
+                beam((-D / 2, H * 0.35, z), (D / 2, H * 0.35, z), lt * 0.7, color=legc),
+            ]
         parts.append(beam((0, H * 0.35, -zl), (0, H * 0.35, zl), lt * 0.8, color=legc))
     else:
         pt = rng.uniform(0.03, 0.08)
@@ -258,14 +272,16 @@ def bench(rng: np.random.Generator, pal: Palette):
     has_back = support == "park" or rng.random() < 0.3
     if has_back:
         bh, bt = rng.uniform(0.3, 0.5), rng.uniform(0.03, 0.05)
-        style = _choice(rng, {"solid": 0.3, "slats_h": 0.7})
+        style = choose(rng, {"solid": 0.3, "slats_h": 0.7})
         local = _back(rng, style, L * 0.98, bh, bt, pal)
         parts += transform_parts(local, rot_z(rng.uniform(5, 20)), (-D / 2 + bt / 2, H - 0.01, 0.0))
         if rng.random() < 0.6:
             ah = H + rng.uniform(0.18, 0.25)
             for s in (-1, 1):
-                parts += [box((0, ah, s * zl), (D * 0.9, 0.035, 0.05), legc),
-                          beam((D * 0.35, H - T, s * zl), (D * 0.35, ah, s * zl), 0.04, color=legc)]
+                parts += [
+                    box((0, ah, s * zl), (D * 0.9, 0.035, 0.05), legc),
+                    beam((D * 0.35, H - T, s * zl), (D * 0.35, ah, s * zl), 0.04, color=legc),
+                ]
     return parts, f"{support}/{'back' if has_back else 'backless'}"
 
 
@@ -273,23 +289,37 @@ def sofa(rng: np.random.Generator, pal: Palette):
     L, D = rng.uniform(1.3, 2.4), rng.uniform(0.75, 1.0)
     legs_h = rng.uniform(0.04, 0.15) if rng.random() < 0.6 else 0.0
     seat_h = rng.uniform(0.38, 0.46)
-    arm = _choice(rng, {"box": 0.5, "rolled": 0.25, "thin": 0.15, "none": 0.1})
+    arm = choose(rng, {"box": 0.5, "rolled": 0.25, "thin": 0.15, "none": 0.1})
     aw = {"box": rng.uniform(0.12, 0.25), "rolled": rng.uniform(0.14, 0.22), "thin": 0.05, "none": 0.0}[arm]
     ah = rng.uniform(0.55, 0.72)
     bt, bh = rng.uniform(0.15, 0.28), rng.uniform(0.7, 0.95)
     c, cush = pal.main, pal.second
     base_top = seat_h - rng.uniform(0.08, 0.16)
-    parts = [box((0, (legs_h + base_top) / 2, 0), (D, base_top - legs_h, L), c),
-             box((-D / 2 + bt / 2, (legs_h + bh) / 2, 0), (bt, bh - legs_h, L - 2 * aw + 0.02), c)]
+    parts = [
+        box((0, (legs_h + base_top) / 2, 0), (D, base_top - legs_h, L), c),
+        box((-D / 2 + bt / 2, (legs_h + bh) / 2, 0), (bt, bh - legs_h, L - 2 * aw + 0.02), c),
+    ]
     n = int(rng.integers(1, 4))
     inner = L - 2 * aw
     cw = inner / n
     for k in range(n):
         zc = -inner / 2 + cw * (k + 0.5)
-        parts.append(box((bt / 2 + 0.01, (base_top + seat_h) / 2, zc), (D - bt - 0.02, seat_h - base_top, cw - 0.015), cush))
+        parts.append(
+            box(
+                (bt / 2 + 0.01, (base_top + seat_h) / 2, zc),
+                (D - bt - 0.02, seat_h - base_top, cw - 0.015),
+                cush,
+            )
+        )
         if rng.random() < 0.7:
-            parts.append(box((-D / 2 + bt + 0.06, seat_h + (bh - seat_h) * 0.45, zc),
-                             (0.14, (bh - seat_h) * 0.8, cw - 0.02), cush, rot_z(rng.uniform(5, 15))))
+            parts.append(
+                box(
+                    (-D / 2 + bt + 0.06, seat_h + (bh - seat_h) * 0.45, zc),
+                    (0.14, (bh - seat_h) * 0.8, cw - 0.02),
+                    cush,
+                    rot_z(rng.uniform(5, 15)),
+                )
+            )
     if arm != "none":
         for s in (-1, 1):
             z = s * (L / 2 - aw / 2)
@@ -308,7 +338,9 @@ def sofa(rng: np.random.Generator, pal: Palette):
 
 
 def cabinet(rng: np.random.Generator, pal: Palette):
-    kind = _choice(rng, {"wardrobe": 0.2, "sideboard": 0.25, "nightstand": 0.15, "drawers": 0.2, "bookcase": 0.2})
+    kind = choose(
+        rng, {"wardrobe": 0.2, "sideboard": 0.25, "nightstand": 0.15, "drawers": 0.2, "bookcase": 0.2}
+    )
     W, H, D = {
         "wardrobe": ((0.8, 1.6), (1.6, 2.1), (0.45, 0.65)),
         "sideboard": ((1.0, 2.0), (0.6, 0.95), (0.4, 0.55)),
@@ -318,7 +350,7 @@ def cabinet(rng: np.random.Generator, pal: Palette):
     }[kind]
     W, H, D = rng.uniform(*W), rng.uniform(*H), rng.uniform(*D)
     c, front, handle = pal.main, pal.second, pal.metal
-    base = _choice(rng, {"plinth": 0.4, "legs": 0.3, "none": 0.3})
+    base = choose(rng, {"plinth": 0.4, "legs": 0.3, "none": 0.3})
     y0 = {"plinth": rng.uniform(0.04, 0.1), "legs": rng.uniform(0.08, 0.2), "none": 0.0}[base]
     parts = []
     if base == "plinth":
@@ -335,7 +367,12 @@ def cabinet(rng: np.random.Generator, pal: Palette):
     parts.append(box((0, (y0 + H) / 2, 0), (D, H - y0, W), c))
     if rng.random() < 0.3:
         parts.append(box((0.01, H + 0.015, 0), (D + 0.04, 0.03, W + 0.04), front))
-    rows = {"wardrobe": 1, "sideboard": 1, "nightstand": int(rng.integers(1, 4)), "drawers": int(rng.integers(3, 7))}[kind]
+    rows = {
+        "wardrobe": 1,
+        "sideboard": 1,
+        "nightstand": int(rng.integers(1, 4)),
+        "drawers": int(rng.integers(3, 7)),
+    }[kind]
     cols = {"wardrobe": int(rng.integers(2, 4)), "sideboard": int(rng.integers(2, 5))}.get(kind, 1)
     gap = 0.01
     fh, fw = (H - y0) / rows, W / cols
@@ -346,8 +383,13 @@ def cabinet(rng: np.random.Generator, pal: Palette):
             parts.append(box((D / 2 + 0.008, yc, zc), (0.016, fh - gap, fw - gap), front))
             if kind in ("wardrobe", "sideboard"):
                 hz = zc + (fw / 2 - 0.05) * (1 if j % 2 == 0 else -1) * (-1 if cols > 1 else 1)
-                parts.append(box((D / 2 + 0.03, yc + (0.25 * fh if kind == "wardrobe" else 0.3 * fh), hz),
-                                 (0.03, min(0.3, fh * 0.3), 0.02), handle))
+                parts.append(
+                    box(
+                        (D / 2 + 0.03, yc + (0.25 * fh if kind == "wardrobe" else 0.3 * fh), hz),
+                        (0.03, min(0.3, fh * 0.3), 0.02),
+                        handle,
+                    )
+                )
             elif round_knobs:
                 parts.append(cylinder((D / 2 + 0.015, yc, zc), (D / 2 + 0.04, yc, zc), 0.018, handle, 10))
             else:

@@ -1,8 +1,8 @@
-"""Vehicle-like families: aeroplane, car, watercraft, rifle.
+"""Vehicle families: aeroplane, car, watercraft.
 
-Frame: +Y up, +X the front (nose, bow, muzzle), Z the span or width; sizes in arbitrary units
-before normalisation. Thin parts (masts, barrels, fins, wheels' spokes of a bipod) keep a width of at
-least ~2.5 % of the object's length so that they survive the 32³ grid.
+Frame: +Y up, +X the front (nose, bow), Z the span or width; sizes in arbitrary units before
+normalisation, which raises any part thinner than ``shapes.MIN_WIDTH`` (masts, fins, wings' tips)
+to that width.
 """
 
 from __future__ import annotations
@@ -10,18 +10,27 @@ from __future__ import annotations
 import numpy as np
 
 from .materials import Palette, colour, grey, material
-from .primitives import Ellipsoid, Frustum, Hull, beam, box, cylinder, mirror_z
-from .shapes_furniture import _choice
+from .primitives import Ellipsoid, Frustum, Hull, box, cylinder, mirror_z
+from .shapes_furniture import choose
 
 
-def _wing(root_le: np.ndarray, span: float, root_chord: float, tip_chord: float, sweep: float,
-          dihedral: float, thick: float, color, axis: str = "z") -> Hull:
+def _wing(
+    root_le: np.ndarray,
+    span: float,
+    root_chord: float,
+    tip_chord: float,
+    sweep: float,
+    dihedral: float,
+    thick: float,
+    color,
+    axis: str = "z",
+) -> Hull:
     """One convex wing panel: root leading edge at ``root_le``, tip at +span along ``axis`` (z for a
     wing or tailplane, y for a fin), swept back by ``sweep`` (tip leading edge offset along -x)."""
     rt, tt = thick, max(thick * tip_chord / root_chord, 0.6 * thick)
     lift = span * np.tan(np.deg2rad(dihedral))
     pts = []
-    for (dx, chord, t, along, rise) in ((0.0, root_chord, rt, 0.0, 0.0), (-sweep, tip_chord, tt, span, lift)):
+    for dx, chord, t, along, rise in ((0.0, root_chord, rt, 0.0, 0.0), (-sweep, tip_chord, tt, span, lift)):
         for x in (dx, dx - chord):
             for s in (-0.5, 0.5):
                 if axis == "z":
@@ -32,27 +41,56 @@ def _wing(root_le: np.ndarray, span: float, root_chord: float, tip_chord: float,
 
 
 def aeroplane(rng: np.random.Generator, pal: Palette):
-    kind = _choice(rng, {"airliner": 0.4, "prop": 0.2, "fighter": 0.25, "glider": 0.15})
+    kind = choose(rng, {"airliner": 0.45, "prop": 0.22, "fighter": 0.25, "glider": 0.08})
     Lf = 1.0
-    r = Lf * {"airliner": rng.uniform(0.045, 0.065), "prop": rng.uniform(0.04, 0.06),
-              "fighter": rng.uniform(0.04, 0.055), "glider": rng.uniform(0.03, 0.045)}[kind]
-    body = pal.main if rng.random() < 0.4 else grey(rng, 0.55, 0.92)
+    r = (
+        Lf
+        * {
+            "airliner": rng.uniform(0.045, 0.065),
+            "prop": rng.uniform(0.04, 0.06),
+            "fighter": rng.uniform(0.04, 0.055),
+            "glider": rng.uniform(0.03, 0.045),
+        }[kind]
+    )
+    body = pal.main if rng.random() < 0.4 else grey(rng, 0.45, 0.85)
     wingc = body if rng.random() < 0.7 else pal.second
-    parts = [cylinder((-0.28 * Lf, 0, 0), (0.28 * Lf, 0, 0), r, body, 20),
-             Ellipsoid(np.array([0.28 * Lf, 0, 0]), (rng.uniform(0.1, 0.22) * Lf, r, r), color=body),
-             Frustum(np.array([-0.28 * Lf, 0, 0]), np.array([-0.5 * Lf, 0.6 * r, 0]), r, 0.35 * r, body, None, 20)]
+    parts = [
+        cylinder((-0.28 * Lf, 0, 0), (0.28 * Lf, 0, 0), r, body, 20),
+        Ellipsoid(np.array([0.28 * Lf, 0, 0]), (rng.uniform(0.1, 0.22) * Lf, r, r), color=body),
+        Frustum(np.array([-0.28 * Lf, 0, 0]), np.array([-0.5 * Lf, 0.6 * r, 0]), r, 0.35 * r, body, None, 20),
+    ]
     if kind == "fighter":
-        parts.append(Ellipsoid(np.array([0.2 * Lf, 0.8 * r, 0]), (0.12 * Lf, 0.6 * r, 0.6 * r), color=pal.dark))
+        parts.append(
+            Ellipsoid(np.array([0.2 * Lf, 0.8 * r, 0]), (0.12 * Lf, 0.6 * r, 0.6 * r), color=pal.dark)
+        )
     spans = {"airliner": (0.45, 0.6), "prop": (0.45, 0.6), "fighter": (0.2, 0.3), "glider": (0.7, 0.9)}[kind]
     half_span = rng.uniform(*spans) * Lf
-    cr = Lf * {"airliner": rng.uniform(0.15, 0.24), "prop": rng.uniform(0.12, 0.18),
-               "fighter": rng.uniform(0.35, 0.5), "glider": rng.uniform(0.08, 0.12)}[kind]
-    ct = cr * {"airliner": rng.uniform(0.25, 0.45), "prop": rng.uniform(0.6, 1.0),
-               "fighter": rng.uniform(0.08, 0.25), "glider": rng.uniform(0.3, 0.6)}[kind]
-    sweep_deg = {"airliner": rng.uniform(20, 35), "prop": rng.uniform(-3, 6),
-                 "fighter": rng.uniform(35, 55), "glider": rng.uniform(-2, 5)}[kind]
+    cr = (
+        Lf
+        * {
+            "airliner": rng.uniform(0.15, 0.24),
+            "prop": rng.uniform(0.12, 0.18),
+            "fighter": rng.uniform(0.35, 0.5),
+            "glider": rng.uniform(0.08, 0.12),
+        }[kind]
+    )
+    ct = (
+        cr
+        * {
+            "airliner": rng.uniform(0.25, 0.45),
+            "prop": rng.uniform(0.6, 1.0),
+            "fighter": rng.uniform(0.08, 0.25),
+            "glider": rng.uniform(0.3, 0.6),
+        }[kind]
+    )
+    sweep_deg = {
+        "airliner": rng.uniform(20, 35),
+        "prop": rng.uniform(-3, 6),
+        "fighter": rng.uniform(35, 55),
+        "glider": rng.uniform(-2, 5),
+    }[kind]
     sweep = half_span * np.tan(np.deg2rad(sweep_deg))
-    mount = _choice(rng, {"low": 0.5, "mid": 0.2, "high": 0.3}) if kind != "fighter" else "mid"
+    mount = choose(rng, {"low": 0.5, "mid": 0.2, "high": 0.3}) if kind != "fighter" else "mid"
     wy = {"low": -0.6 * r, "mid": 0.0, "high": 0.75 * r}[mount]
     wx = rng.uniform(0.05, 0.15) * Lf + (0.5 * cr - 0.1 * Lf if kind == "fighter" else 0.0)
     thick = max(0.12 * cr, 0.03 * Lf) if kind != "fighter" else 0.025 * Lf
@@ -66,11 +104,32 @@ def aeroplane(rng: np.random.Generator, pal: Palette):
     fin_sweep = fin_h * np.tan(np.deg2rad(rng.uniform(20, 45)))
     if kind == "fighter" and rng.random() < 0.6:
         for s in (-1, 1):
-            fin = _wing(np.array([tail_x + fin_c, 0.6 * r, s * 0.8 * r]), fin_h, fin_c, fin_c * 0.4, fin_sweep, 0, 0.02, wingc, "y")
+            fin = _wing(
+                np.array([tail_x + fin_c, 0.6 * r, s * 0.8 * r]),
+                fin_h,
+                fin_c,
+                fin_c * 0.4,
+                fin_sweep,
+                0,
+                0.02,
+                wingc,
+                "y",
+            )
             parts.append(Hull(np.asarray(fin.points) @ _roll(s * 15).T, wingc))
     else:
-        parts.append(_wing(np.array([tail_x + fin_c, 0.5 * r, 0.0]), fin_h, fin_c, fin_c * 0.5, fin_sweep, 0,
-                           0.025 * Lf, pal.accent if rng.random() < 0.3 else wingc, "y"))
+        parts.append(
+            _wing(
+                np.array([tail_x + fin_c, 0.5 * r, 0.0]),
+                fin_h,
+                fin_c,
+                fin_c * 0.5,
+                fin_sweep,
+                0,
+                0.025 * Lf,
+                pal.accent if rng.random() < 0.3 else wingc,
+                "y",
+            )
+        )
     hs_span = rng.uniform(0.14, 0.22) * Lf
     hs_c = rng.uniform(0.07, 0.11) * Lf
     hs_y = 0.5 * r + fin_h if t_tail else 0.6 * r
@@ -81,17 +140,28 @@ def aeroplane(rng: np.random.Generator, pal: Palette):
     if kind == "airliner":
         per_side = 1 if rng.random() < 0.7 else 2
         for k in range(per_side):
-            f = (0.35 if per_side == 1 else 0.28 + 0.32 * k)
+            f = 0.35 if per_side == 1 else 0.28 + 0.32 * k
             ex = wx - f * sweep + 0.05 * Lf
             ez = f * half_span
             er = rng.uniform(0.028, 0.04) * Lf
             ey = wy - er - 0.5 * thick
             for s in (-1, 1):
-                parts.append(Frustum(np.array([ex, ey, s * ez]), np.array([ex - 0.14 * Lf, ey, s * ez]),
-                                     er, er * 0.75, eng, None, 16))
+                parts.append(
+                    Frustum(
+                        np.array([ex, ey, s * ez]),
+                        np.array([ex - 0.14 * Lf, ey, s * ez]),
+                        er,
+                        er * 0.75,
+                        eng,
+                        None,
+                        16,
+                    )
+                )
                 parts.append(box((ex - 0.06 * Lf, ey + er, s * ez), (0.08 * Lf, er, 0.02 * Lf), eng))
     elif kind == "prop":
-        parts.append(Frustum(np.array([0.48 * Lf, 0, 0]), np.array([0.53 * Lf, 0, 0]), 0.4 * r, 0.05 * r, pal.dark))
+        parts.append(
+            Frustum(np.array([0.48 * Lf, 0, 0]), np.array([0.53 * Lf, 0, 0]), 0.4 * r, 0.05 * r, pal.dark)
+        )
         blade = rng.uniform(0.1, 0.15) * Lf
         parts.append(box((0.49 * Lf, 0, 0), (0.015 * Lf, 2 * blade, 0.03 * Lf), pal.dark))
         if rng.random() < 0.5:
@@ -107,7 +177,9 @@ def _roll(deg: float) -> np.ndarray:
     return np.array([[1.0, 0.0, 0.0], [0.0, c, -s], [0.0, s, c]])
 
 
-def _side_profile(profile_xy: np.ndarray, half_width: float, taper: float = 1.0, color=(0.5, 0.5, 0.5)) -> Hull:
+def _side_profile(
+    profile_xy: np.ndarray, half_width: float, taper: float = 1.0, color=(0.5, 0.5, 0.5)
+) -> Hull:
     """Extrude a convex side profile (K, 2) in x-y to ±half_width in z; the top of the profile is
     narrowed by ``taper`` (tumblehome of a car body, the flare of a hull)."""
     y = profile_xy[:, 1]
@@ -118,21 +190,41 @@ def _side_profile(profile_xy: np.ndarray, half_width: float, taper: float = 1.0,
 
 
 def car(rng: np.random.Generator, pal: Palette):
-    kind = _choice(rng, {"sedan": 0.3, "hatchback": 0.15, "suv": 0.2, "van": 0.1, "pickup": 0.1, "sports": 0.15})
+    kind = choose(
+        rng, {"sedan": 0.3, "hatchback": 0.15, "suv": 0.2, "van": 0.1, "pickup": 0.1, "sports": 0.15}
+    )
     L = rng.uniform(3.8, 5.0) if kind not in ("van", "pickup") else rng.uniform(4.6, 5.6)
     W = L * rng.uniform(0.37, 0.43)
     rw = {"suv": 0.38, "pickup": 0.4, "van": 0.34, "sports": 0.32}.get(kind, 0.31) * rng.uniform(0.92, 1.08)
     clear = rw * rng.uniform(0.35, 0.6)
     belt = {"sports": 0.95, "suv": 1.2, "pickup": 1.2, "van": 1.05}.get(kind, 1.0) * rng.uniform(0.9, 1.0)
-    roof = belt + {"sports": 0.32, "suv": 0.6, "pickup": 0.55, "van": 0.95}.get(kind, 0.48) * rng.uniform(0.9, 1.1)
+    roof = belt + {"sports": 0.32, "suv": 0.6, "pickup": 0.55, "van": 0.95}.get(kind, 0.48) * rng.uniform(
+        0.9, 1.1
+    )
     bodyc = material(rng, 0.5)
     glass = tuple(float(v) for v in np.clip(np.asarray(grey(rng, 0.06, 0.3)) * (0.9, 0.95, 1.1), 0, 1))
     nose = rng.uniform(0.05, 0.15)
-    prof = np.array([[-L / 2, clear], [-L / 2, belt - 0.05], [-L / 2 + 0.15, belt], [L / 2 - 0.25, belt - nose],
-                     [L / 2, belt - nose - 0.2], [L / 2 - 0.05, clear], [L / 2 - 0.3, clear - 0.05], [-L / 2 + 0.3, clear - 0.05]])
+    prof = np.array(
+        [
+            [-L / 2, clear],
+            [-L / 2, belt - 0.05],
+            [-L / 2 + 0.15, belt],
+            [L / 2 - 0.25, belt - nose],
+            [L / 2, belt - nose - 0.2],
+            [L / 2 - 0.05, clear],
+            [L / 2 - 0.3, clear - 0.05],
+            [-L / 2 + 0.3, clear - 0.05],
+        ]
+    )
     parts = [_side_profile(prof, W / 2, 0.96, bodyc)]
-    cab = {"sedan": (-0.33, 0.2, 0.4, 0.45), "hatchback": (-0.48, 0.18, 0.47, 0.5), "suv": (-0.48, 0.15, 0.47, 0.7),
-           "van": (-0.5, 0.4, 0.5, 0.6), "pickup": (-0.05, 0.2, -0.06, 0.35), "sports": (-0.25, 0.12, 0.3, 0.55)}[kind]
+    cab = {
+        "sedan": (-0.33, 0.2, 0.4, 0.45),
+        "hatchback": (-0.48, 0.18, 0.47, 0.5),
+        "suv": (-0.48, 0.15, 0.47, 0.7),
+        "van": (-0.5, 0.4, 0.5, 0.6),
+        "pickup": (-0.05, 0.2, -0.06, 0.35),
+        "sports": (-0.25, 0.12, 0.3, 0.55),
+    }[kind]
     x_rear, x_front = cab[0] * L, cab[1] * L
     roof_rear, roof_len = cab[2] * L, cab[3] * (x_front - x_rear)
     if kind in ("hatchback", "suv", "van"):
@@ -145,16 +237,34 @@ def car(rng: np.random.Generator, pal: Palette):
     roof_front = min(roof_front, x_front - 0.05 * L)
     cabin = np.array([[x_rear, belt - 0.02], [x_front, belt - 0.02], [roof_front, roof], [roof_rear, roof]])
     parts.append(_side_profile(cabin, W / 2 * 0.93, 0.85, glass))
-    parts.append(_side_profile(np.array([[roof_rear + 0.02, roof - 0.01], [roof_front - 0.02, roof - 0.01],
-                                         [roof_front - 0.06, roof + 0.035], [roof_rear + 0.06, roof + 0.035]]),
-                               W / 2 * 0.93 * 0.86, 1.0, bodyc))
+    parts.append(
+        _side_profile(
+            np.array(
+                [
+                    [roof_rear + 0.02, roof - 0.01],
+                    [roof_front - 0.02, roof - 0.01],
+                    [roof_front - 0.06, roof + 0.035],
+                    [roof_rear + 0.06, roof + 0.035],
+                ]
+            ),
+            W / 2 * 0.93 * 0.86,
+            1.0,
+            bodyc,
+        )
+    )
     if kind == "pickup":
         bed_x0, bed_x1 = -L / 2 + 0.05, x_rear - 0.05
         wall = 0.05
-        parts += [box(((bed_x0 + bed_x1) / 2, belt + 0.2, s * (W / 2 - wall)), (bed_x1 - bed_x0, 0.4, wall * 2), bodyc)
-                  for s in (-1, 1)]
+        parts += [
+            box(
+                ((bed_x0 + bed_x1) / 2, belt + 0.2, s * (W / 2 - wall)),
+                (bed_x1 - bed_x0, 0.4, wall * 2),
+                bodyc,
+            )
+            for s in (-1, 1)
+        ]
         parts.append(box((bed_x0 + wall, belt + 0.2, 0), (wall * 2, 0.4, W - 0.02), bodyc))
-    tyre, hub = pal.dark, grey(rng, 0.5, 0.9)
+    tyre, hub = pal.dark, grey(rng, 0.3, 0.7)
     wb_front = L / 2 - rng.uniform(0.75, 1.0)
     wb_rear = -L / 2 + rng.uniform(0.7, 1.05)
     tw = rng.uniform(0.18, 0.26)
@@ -164,34 +274,54 @@ def car(rng: np.random.Generator, pal: Palette):
             parts.append(cylinder((x, rw, z_out), (x, rw, z_out - s * tw), rw, tyre, 20))
             parts.append(cylinder((x, rw, z_out + s * 0.015), (x, rw, z_out - s * 0.02), rw * 0.6, hub, 16))
     if rng.random() < 0.4:
-        parts += [box((s * (L / 2 - 0.02), clear + 0.15, 0), (0.12, 0.16, W * 0.98), pal.dark) for s in (-1, 1)]
+        parts += [
+            box((s * (L / 2 - 0.02), clear + 0.15, 0), (0.12, 0.16, W * 0.98), pal.dark) for s in (-1, 1)
+        ]
     return parts, kind
 
 
 def watercraft(rng: np.random.Generator, pal: Palette):
-    kind = _choice(rng, {"sailboat": 0.3, "motorboat": 0.25, "ship": 0.25, "canoe": 0.12, "submarine": 0.08})
+    kind = choose(rng, {"sailboat": 0.3, "motorboat": 0.25, "ship": 0.25, "canoe": 0.12, "submarine": 0.08})
     L = 1.0
-    B = L * {"canoe": rng.uniform(0.1, 0.15), "ship": rng.uniform(0.12, 0.18)}.get(kind, rng.uniform(0.22, 0.35))
-    Hh = L * {"ship": rng.uniform(0.1, 0.14), "canoe": rng.uniform(0.05, 0.07)}.get(kind, rng.uniform(0.08, 0.13))
+    B = L * {"canoe": rng.uniform(0.1, 0.15), "ship": rng.uniform(0.12, 0.18)}.get(
+        kind, rng.uniform(0.22, 0.35)
+    )
+    Hh = L * {"ship": rng.uniform(0.1, 0.14), "canoe": rng.uniform(0.05, 0.07)}.get(
+        kind, rng.uniform(0.08, 0.13)
+    )
     hullc = pal.main if rng.random() < 0.5 else grey(rng, 0.2, 0.9)
     deckc = grey(rng, 0.5, 0.9) if rng.random() < 0.6 else pal.second
     if kind == "submarine":
         r = L * rng.uniform(0.05, 0.07)
-        parts = [cylinder((-0.3 * L, 0, 0), (0.3 * L, 0, 0), r, hullc, 24),
-                 Ellipsoid(np.array([0.3 * L, 0, 0]), (0.2 * L, r, r), color=hullc),
-                 Frustum(np.array([-0.3 * L, 0, 0]), np.array([-0.5 * L, 0, 0]), r, 0.2 * r, hullc, None, 24),
-                 box((0.1 * L, r + 0.04 * L, 0), (0.12 * L, 0.1 * L, 0.035 * L), hullc),
-                 box((-0.46 * L, 0, 0), (0.05 * L, 0.18 * L, 0.02 * L), hullc),
-                 box((-0.46 * L, 0, 0), (0.05 * L, 0.02 * L, 0.18 * L), hullc)]
+        parts = [
+            cylinder((-0.3 * L, 0, 0), (0.3 * L, 0, 0), r, hullc, 24),
+            Ellipsoid(np.array([0.3 * L, 0, 0]), (0.2 * L, r, r), color=hullc),
+            Frustum(np.array([-0.3 * L, 0, 0]), np.array([-0.5 * L, 0, 0]), r, 0.2 * r, hullc, None, 24),
+            box((0.1 * L, r + 0.04 * L, 0), (0.12 * L, 0.1 * L, 0.035 * L), hullc),
+            box((-0.46 * L, 0, 0), (0.05 * L, 0.18 * L, 0.02 * L), hullc),
+            box((-0.46 * L, 0, 0), (0.05 * L, 0.02 * L, 0.18 * L), hullc),
+        ]
         return parts, kind
     stern_w = B / 2 * (0.15 if kind == "canoe" else rng.uniform(0.6, 0.9))
     stern_x = -L / 2 if kind != "canoe" else -L / 2
-    deck = np.array([[L / 2, 0.0], [0.2 * L, B / 2 * 0.9], [-0.1 * L, B / 2], [-0.35 * L, B / 2 * 0.95], [stern_x, stern_w]])
+    deck = np.array(
+        [
+            [L / 2, 0.0],
+            [0.2 * L, B / 2 * 0.9],
+            [-0.1 * L, B / 2],
+            [-0.35 * L, B / 2 * 0.95],
+            [stern_x, stern_w],
+        ]
+    )
     deck = np.concatenate([deck, deck[1:][::-1] * [1, -1]])
     sheer = Hh * (1.0 + rng.uniform(0.1, 0.4) * (deck[:, 0] / L + 0.5) ** 2)
     keel_w = B / 2 * rng.uniform(0.05, 0.3)
-    bottom = np.array([[0.35 * L, 0.0], [0.2 * L, keel_w], [-0.45 * L, keel_w], [-0.45 * L, -keel_w], [0.2 * L, -keel_w]])
-    pts = np.concatenate([np.c_[deck[:, 0], sheer, deck[:, 1]], np.c_[bottom[:, 0], np.zeros(5), bottom[:, 1]]])
+    bottom = np.array(
+        [[0.35 * L, 0.0], [0.2 * L, keel_w], [-0.45 * L, keel_w], [-0.45 * L, -keel_w], [0.2 * L, -keel_w]]
+    )
+    pts = np.concatenate(
+        [np.c_[deck[:, 0], sheer, deck[:, 1]], np.c_[bottom[:, 0], np.zeros(5), bottom[:, 1]]]
+    )
     parts = [Hull(pts, hullc)]
     dy = Hh
     if kind == "sailboat":
@@ -204,24 +334,53 @@ def watercraft(rng: np.random.Generator, pal: Palette):
         parts.append(cylinder((mast_x, boom_y, 0), (mast_x - boom_len, boom_y, 0), mr, pal.metal, 10))
         sail = grey(rng, 0.75, 0.95) if rng.random() < 0.8 else colour(rng)
         st = 0.01 * L
-        parts.append(Hull(np.array([[mast_x - mr, boom_y + 0.01, z] for z in (-st, st)]
-                                   + [[mast_x - boom_len, boom_y + 0.01, z] for z in (-st, st)]
-                                   + [[mast_x - mr, dy + mast_h * 0.95, z] for z in (-st, st)]), sail))
+        parts.append(
+            Hull(
+                np.array(
+                    [[mast_x - mr, boom_y + 0.01, z] for z in (-st, st)]
+                    + [[mast_x - boom_len, boom_y + 0.01, z] for z in (-st, st)]
+                    + [[mast_x - mr, dy + mast_h * 0.95, z] for z in (-st, st)]
+                ),
+                sail,
+            )
+        )
         if rng.random() < 0.7:
-            parts.append(Hull(np.array([[mast_x + mr, dy + 0.03, z] for z in (-st, st)]
-                                       + [[0.42 * L, dy + 0.03, z] for z in (-st, st)]
-                                       + [[mast_x + mr, dy + mast_h * 0.8, z] for z in (-st, st)]), sail))
+            parts.append(
+                Hull(
+                    np.array(
+                        [[mast_x + mr, dy + 0.03, z] for z in (-st, st)]
+                        + [[0.42 * L, dy + 0.03, z] for z in (-st, st)]
+                        + [[mast_x + mr, dy + mast_h * 0.8, z] for z in (-st, st)]
+                    ),
+                    sail,
+                )
+            )
         parts.append(box((-0.1 * L, dy + 0.03 * L, 0), (0.25 * L, 0.06 * L, B * 0.5), deckc))
         parts.append(box((0.0, -0.07 * L, 0), (0.12 * L, 0.14 * L, 0.02 * L), hullc))
     elif kind == "motorboat":
         cl = rng.uniform(0.25, 0.45) * L
         cx = rng.uniform(-0.15, 0.05) * L
         ch = rng.uniform(0.05, 0.1) * L
-        parts.append(_side_profile(np.array([[cx - cl / 2, dy - 0.01], [cx + cl / 2, dy - 0.01],
-                                             [cx + cl / 2 - ch * 0.8, dy + ch], [cx - cl / 2, dy + ch]]), B * 0.38, 0.9, deckc))
+        parts.append(
+            _side_profile(
+                np.array(
+                    [
+                        [cx - cl / 2, dy - 0.01],
+                        [cx + cl / 2, dy - 0.01],
+                        [cx + cl / 2 - ch * 0.8, dy + ch],
+                        [cx - cl / 2, dy + ch],
+                    ]
+                ),
+                B * 0.38,
+                0.9,
+                deckc,
+            )
+        )
         if rng.random() < 0.5:
             parts.append(box((cx - cl * 0.1, dy + ch + 0.025 * L, 0), (cl * 0.6, 0.05 * L, B * 0.5), deckc))
-            parts.append(cylinder((cx, dy + ch + 0.05 * L, 0), (cx, dy + ch + 0.15 * L, 0), 0.007 * L, pal.metal, 8))
+            parts.append(
+                cylinder((cx, dy + ch + 0.05 * L, 0), (cx, dy + ch + 0.15 * L, 0), 0.007 * L, pal.metal, 8)
+            )
     elif kind == "ship":
         levels = int(rng.integers(1, 4))
         hx = rng.uniform(-0.3, 0.1) * L
@@ -234,10 +393,26 @@ def watercraft(rng: np.random.Generator, pal: Palette):
         if rng.random() < 0.7:
             for k in range(int(rng.integers(1, 3))):
                 fx = hx - 0.05 * L - 0.08 * L * k
-                parts.append(Frustum(np.array([fx, y - 0.01, 0]), np.array([fx - 0.02 * L, y + 0.08 * L, 0]),
-                                     0.025 * L, 0.022 * L, pal.accent, None, 16))
-        parts.append(cylinder((hx + 0.05 * L, y, 0), (hx + 0.05 * L, y + rng.uniform(0.1, 0.2) * L, 0), 0.006 * L,
-                              pal.metal, 8))
+                parts.append(
+                    Frustum(
+                        np.array([fx, y - 0.01, 0]),
+                        np.array([fx - 0.02 * L, y + 0.08 * L, 0]),
+                        0.025 * L,
+                        0.022 * L,
+                        pal.accent,
+                        None,
+                        16,
+                    )
+                )
+        parts.append(
+            cylinder(
+                (hx + 0.05 * L, y, 0),
+                (hx + 0.05 * L, y + rng.uniform(0.1, 0.2) * L, 0),
+                0.006 * L,
+                pal.metal,
+                8,
+            )
+        )
         if rng.random() < 0.5:
             cc = material(rng, 0.7)
             for x in np.arange(hx + hl / 2 + 0.03 * L, 0.35 * L, 0.07 * L):
@@ -245,49 +420,4 @@ def watercraft(rng: np.random.Generator, pal: Palette):
     elif kind == "canoe":
         for x in np.linspace(-0.25, 0.25, int(rng.integers(2, 4))) * L:
             parts.append(box((x, dy * 0.85, 0), (0.03 * L, 0.02 * L, B * 0.8), deckc))
-    return parts, kind
-
-
-def rifle(rng: np.random.Generator, pal: Palette):
-    kind = _choice(rng, {"hunting": 0.3, "assault": 0.35, "sniper": 0.2, "shotgun": 0.15})
-    metal = grey(rng, 0.08, 0.35)
-    wood = colour(rng) if rng.random() < 0.3 else grey(rng, 0.2, 0.6)
-    furn = wood if kind in ("hunting", "shotgun") else (metal if rng.random() < 0.6 else pal.main)
-    rl, rh, rw = rng.uniform(0.22, 0.32), rng.uniform(0.075, 0.1), rng.uniform(0.045, 0.06)
-    parts = [box((0, 0, 0), (rl, rh, rw), metal)]
-    bl = rng.uniform(0.35, 0.55) * (1.2 if kind == "sniper" else 1.0)
-    br = rng.uniform(0.014, 0.02) * (1.3 if kind == "shotgun" else 1.0)
-    parts.append(cylinder((rl / 2 - 0.01, 0.01, 0), (rl / 2 + bl, 0.01, 0), br, metal, 12))
-    if rng.random() < 0.5:
-        parts.append(cylinder((rl / 2 + bl - 0.04, 0.01, 0), (rl / 2 + bl + 0.01, 0.01, 0), br * 1.5, metal, 12))
-    gl = bl * rng.uniform(0.35, 0.6)
-    if kind in ("hunting", "shotgun", "sniper") or rng.random() < 0.5:
-        parts.append(box((rl / 2 + gl / 2, -0.01, 0), (gl, rh * 0.75, rw * 0.95), furn))
-    if kind in ("hunting", "shotgun", "sniper"):
-        drop = rng.uniform(0.03, 0.08)
-        sl = rng.uniform(0.28, 0.36)
-        parts.append(Hull(np.array([[x, y, z] for z in (-rw / 2, rw / 2) for x, y in
-                                    ((-rl / 2 + 0.01, rh / 2), (-rl / 2 + 0.01, -rh / 2 - 0.04),
-                                     (-rl / 2 - sl, rh / 2 - drop), (-rl / 2 - sl, -rh / 2 - drop - rng.uniform(0.06, 0.1)))]), furn))
-        parts.append(beam((-rl / 2 + 0.02, -rh / 2, 0), (-rl / 2 - 0.05, -rh / 2 - 0.07, 0), 0.035, rw * 0.9, furn))
-    else:
-        tube = rng.uniform(0.2, 0.28)
-        parts.append(cylinder((-rl / 2 + 0.01, rh * 0.2, 0), (-rl / 2 - tube, rh * 0.2, 0), 0.018, metal, 12))
-        parts.append(box((-rl / 2 - tube + 0.04, rh * 0.2 - 0.04, 0), (0.08, 0.14, rw), furn))
-        parts.append(beam((-rl / 2 + 0.06, -rh / 2, 0), (-rl / 2 + 0.02, -rh / 2 - 0.1, 0), 0.035, rw * 0.9, furn))
-    if kind in ("assault", "sniper") or rng.random() < 0.3:
-        ml = rng.uniform(0.1, 0.2)
-        rake = rng.uniform(0.0, 0.07) if kind == "assault" else 0.0
-        parts.append(beam((rl / 4, -rh / 2 + 0.01, 0), (rl / 4 + rake, -rh / 2 - ml, 0), 0.045, rw * 0.8, metal))
-    if kind == "sniper" or rng.random() < 0.3:
-        sr = rng.uniform(0.018, 0.028)
-        sy = rh / 2 + sr + 0.02
-        parts += [cylinder((-rl / 2 + 0.02, sy, 0), (rl / 2 + 0.05, sy, 0), sr, metal, 14),
-                  Frustum(np.array([rl / 2 + 0.05, sy, 0]), np.array([rl / 2 + 0.12, sy, 0]), sr, sr * 1.4, metal, None, 14),
-                  box((0, rh / 2 + 0.01, 0), (0.03, 0.03, 0.02), metal),
-                  box((rl / 4, rh / 2 + 0.01, 0), (0.03, 0.03, 0.02), metal)]
-    if kind == "sniper" and rng.random() < 0.6:
-        fx = rl / 2 + gl
-        for s in (-1, 1):
-            parts.append(cylinder((fx, -0.01, 0), (fx + 0.05, -0.2, s * 0.06), 0.008, metal, 8))
     return parts, kind

@@ -8,10 +8,12 @@ opposite faces of the grid, and the header's ``translate`` is the bounding box's
 Occupancy definition: a voxel is occupied if any of its k³ sub-samples (the centres of a regular
 k x k x k subdivision, k = 4 by default) lies inside any part. That is "the voxel meets the solid"
 up to a quarter of a voxel, which is what ShapeNetVox32 stores (every voxel the surface passes
-through, plus the filled interior). Thin parts are kept: any convex part at least
-``sqrt(3) * scale / (32 k)`` thick (0.012 for a unit-diagonal object at k = 4) contains a sub-sample.
-The union over parts is taken voxel by voxel, so overlapping parts are exact (ray parity on the
-concatenated mesh would carve holes where parts overlap).
+through, plus the filled interior). Thin parts are kept: a part that contains a ball of diameter
+``sqrt(3) * scale / (32 k)`` (0.012 for a unit-diagonal object at k = 4), or a slab a sub-sample
+spacing thick, contains a sub-sample, and ``shapes.normalise`` makes every part at least
+``MIN_WIDTH = 0.03`` across (about one voxel, as the thinnest parts of ShapeNetVox32). The union
+over parts is taken voxel by voxel, so overlapping parts are exact (ray parity on the concatenated
+mesh would carve holes where parts overlap).
 """
 
 from __future__ import annotations
@@ -53,7 +55,7 @@ def part_occupancy_bruteforce(part, scale: float, dims: int = DIMS, k: int = 4) 
     centres = np.stack(np.meshgrid(*axes, indexing="ij"), axis=-1).reshape(-1, 1, 3)
     pts = (centres + _subsample_offsets(scale, dims, k)[None]).reshape(-1, 3)
     inside = part.contains(pts).reshape(-1, k**3).any(axis=1)
-    occ[i0[0]:i1[0], i0[1]:i1[1], i0[2]:i1[2]] = inside.reshape(i1 - i0)
+    occ[i0[0] : i1[0], i0[1] : i1[1], i0[2] : i1[2]] = inside.reshape(i1 - i0)
     return occ
 
 
@@ -68,7 +70,9 @@ def _box_occupancy(box: np.ndarray, scale: float, dims: int, k: int) -> np.ndarr
     return hit[0][:, None, None] & hit[1][None, :, None] & hit[2][None, None, :]
 
 
-def part_occupancy(part, scale: float, dims: int = DIMS, k: int = 4, skip: np.ndarray | None = None) -> np.ndarray:
+def part_occupancy(
+    part, scale: float, dims: int = DIMS, k: int = 4, skip: np.ndarray | None = None
+) -> np.ndarray:
     """bool (dims, dims, dims) [x, y, z]: voxels with at least one of k³ sub-samples inside ``part``.
 
     Same result as ``part_occupancy_bruteforce``, faster. Axis-aligned boxes are separable. Other
@@ -89,7 +93,7 @@ def part_occupancy(part, scale: float, dims: int = DIMS, k: int = 4, skip: np.nd
     inside = np.zeros(centres.shape[0], dtype=bool)
     cell = np.arange(centres.shape[0])
     if skip is not None:
-        keep = ~skip[i0[0]:i1[0], i0[1]:i1[1], i0[2]:i1[2]].ravel()
+        keep = ~skip[i0[0] : i1[0], i0[1] : i1[1], i0[2] : i1[2]].ravel()
         cell, centres = cell[keep], centres[keep]
     delta = scale / dims / k
     block = k
@@ -111,11 +115,13 @@ def part_occupancy(part, scale: float, dims: int = DIMS, k: int = 4, skip: np.nd
         child = np.stack(np.meshgrid(offsets, offsets, offsets, indexing="ij"), axis=-1).reshape(-1, 3)
         cell = np.repeat(cell, child.shape[0])
         centres = (centres[:, None, :] + child[None]).reshape(-1, 3)
-    occ[i0[0]:i1[0], i0[1]:i1[1], i0[2]:i1[2]] = inside.reshape(i1 - i0)
+    occ[i0[0] : i1[0], i0[1] : i1[1], i0[2] : i1[2]] = inside.reshape(i1 - i0)
     return occ
 
 
-def voxelize(shape: Shape, dims: int = DIMS, k: int = 4) -> tuple[np.ndarray, float, tuple[float, float, float]]:
+def voxelize(
+    shape: Shape, dims: int = DIMS, k: int = 4
+) -> tuple[np.ndarray, float, tuple[float, float, float]]:
     """Occupancy bool (dims, dims, dims) [x, y, z], binvox ``scale`` and ``translate`` of ``shape``.
 
     The union of ``part_occupancy`` over the parts (see the module docstring for the definition).

@@ -39,7 +39,7 @@ class AttSetsConfig:
 
 
 class AttSetsAggregation(nn.Module):
-    """The AttSets module (Sec. 3, Eq. 2-4), fc form: for each view m, scores c_m = x_m W + b;
+    """The AttSets module, fc form (the paper's attention scores and their use): scores c_m = x_m W + b;
     weights s_m = softmax over the M views, taken feature by feature; output o = Σ_m x_m ⊙ s_m.
 
     x: (B, M, F) -> (o (B, F), weights (B, M, F)); the weights sum to 1 over M for every feature.
@@ -92,8 +92,8 @@ def attsets_preset(preset: str) -> AttSetsConfig:
     if preset == "paper":
         return AttSetsConfig()
     if preset == "small":
-        return dataclasses.replace(AttSetsConfig(), input_size=64, conv_channels=(16, 32, 64, 64, 64, 64),
-                                   fc_features=256, hidden_channels=32, decoder_channels=(32, 32, 16, 8))
+        return dataclasses.replace(AttSetsConfig(), input_size=64, conv_channels=(8, 16, 32, 64, 64, 64),
+                                   fc_features=256, hidden_channels=32, decoder_channels=(32, 16, 8, 4))
     raise ValueError(f"unknown preset {preset!r} for attsets; expected 'paper' or 'small'")
 
 

@@ -5,14 +5,18 @@ scores every voxel of every view's coarse volume and fuses them with a softmax o
 (permutation invariant); a refiner (A variants) corrects the fused volume. Views are folded into the
 batch: no loop over views. Shapes: B objects, M views, images (B, M, 3, H, W) -> logits (B, 32, 32, 32).
 
-====================  =========================  ======================  ===========  =======
-variant               2D trunk (ImageNet)        encoder head            fusion       refiner
-====================  =========================  ======================  ===========  =======
-``pix2vox_f``         VGG16-BN up to conv4_1     512(1²) 256(3²,/4) 128   single-scale no
-``pix2vox_a``         VGG16-BN up to conv4_1     512(3²) 512(3²,/3) 256   single-scale yes
-``pix2vox_pp_f``      ResNet-18 up to layer2     128 64(/2) 64(/2), same  multi-scale  no
-``pix2vox_pp_a``      ResNet-50 up to layer2     512 256(/2) 256(/2), same multi-scale yes
-====================  =========================  ======================  ===========  =======
+================  ======================  ==============================  ============  =======  ========
+variant           2D trunk (ImageNet)     encoder head (channels, k², /p)  fusion        refiner  params
+================  ======================  ==============================  ============  =======  ========
+``pix2vox_f``     VGG16-BN to conv4_1     512 1², 256 3² /4, 128 3²        single-scale  no       7.44M
+``pix2vox_a``     VGG16-BN to conv4_1     512 3², 512 3² /3, 256 1²        single-scale  yes      114.24M
+``pix2vox_pp_f``  ResNet-18 to layer2     128, 64 /2, 64 /2 (3², same)     multi-scale   no       4.84M
+``pix2vox_pp_a``  ResNet-50 to layer2     512, 256 /2, 256 /2 (3², same)   multi-scale   yes      96.33M
+================  ======================  ==============================  ============  =======  ========
+
+Parameter counts (``paper`` presets) include the ImageNet trunk (frozen in the originals: 2.92M for
+VGG16-BN to conv4_1). Pix2Vox++/F's trunk is ResNet-18 and both F variants omit the refiner, as we read
+the papers (the counts then match: Pix2Vox-F 7.41M, Pix2Vox-A 114.24M, Pix2Vox++/A 96.31M published).
 
 Logits, not probabilities: the originals end the decoder and the refiner with a sigmoid; here the decoder
 returns the pre-sigmoid values, the fusion is done in log space, and the refiner's output
@@ -80,7 +84,7 @@ def _conv3d_block(c_in: int, c_out: int, slope: float) -> nn.Sequential:
 
 
 class Pix2VoxEncoder(nn.Module):
-    """2D encoder (Sec. 3.1 of both papers): ImageNet trunk, then three conv-BN-activation layers.
+    """2D encoder of both papers: ImageNet trunk, then three conv-BN-activation layers.
 
     (B·M, 3, H, W) -> (B·M, D, 2, 2, 2): the head's output map (C, h, w) is reshaped to D = C·h·w / 8
     channels on a 2³ grid, as the decoder expects. ``out_channels`` is D.
@@ -145,7 +149,7 @@ class Pix2VoxDecoder(nn.Module):
 
 
 class ContextAwareFusion(nn.Module):
-    """Context-aware fusion (Pix2Vox Sec. 3.2; multi-scale in Pix2Vox++ Sec. 3.2).
+    """Context-aware fusion of Pix2Vox (multi-scale context-aware fusion in Pix2Vox++).
 
     A 3D CNN scores every voxel of view m from its context c_m = [decoder features, coarse volume];
     the weights are s_m = softmax over the M views of the scores, and the fused volume is
@@ -189,7 +193,7 @@ def fuse_logits(view_logits: torch.Tensor, scores: torch.Tensor) -> torch.Tensor
 
 
 class Refiner(nn.Module):
-    """Refiner (Pix2Vox Sec. 3.3): a 3D U-Net-like encoder-decoder that corrects the fused volume.
+    """Refiner of Pix2Vox (and Pix2Vox++): a 3D U-Net-like encoder-decoder that corrects the fused volume.
 
     Three conv 4³ (BN, LeakyReLU, max-pool) layers 32³ -> 4³, two FC layers, three transposed convs back
     to 32³ with additive skips. It is a residual on the coarse volume: p = (p_coarse + σ(r)) / 2, and

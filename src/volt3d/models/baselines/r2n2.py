@@ -89,7 +89,7 @@ class R2N2Encoder(nn.Module):
 
 
 class ConvGRU3d(nn.Module):
-    """3D convolutional GRU of 3D-R2N2 (Sec. 3.2, Eq. 5-7), over a grid g³ of C-channel hidden states:
+    """3D convolutional GRU of 3D-R2N2 (its "Recurrence" section), over a grid g³ of C-channel states:
 
         u_t = σ(W_u T(x_t) + U_u * h_{t-1} + b_u),    r_t = σ(W_r T(x_t) + U_r * h_{t-1} + b_r),
         h_t = u_t ⊙ h_{t-1} + (1 - u_t) ⊙ tanh(W_h T(x_t) + U_h * (r_t ⊙ h_{t-1}) + b_h),
@@ -207,8 +207,8 @@ def r2n2_preset(preset: str) -> R2N2Config:
     if preset == "paper":
         return R2N2Config()
     if preset == "small":
-        return dataclasses.replace(R2N2Config(), input_size=64, conv_channels=(16, 32, 64, 64, 64, 64),
-                                   fc_features=256, hidden_channels=32, decoder_channels=(32, 32, 16, 8))
+        return dataclasses.replace(R2N2Config(), input_size=64, conv_channels=(8, 16, 32, 64, 64, 64),
+                                   fc_features=256, hidden_channels=32, decoder_channels=(32, 16, 8, 4))
     raise ValueError(f"unknown preset {preset!r} for r2n2; expected 'paper' or 'small'")
 
 

@@ -1,0 +1,159 @@
+"""The paper reproduction (``volt3d.paper``): the plan end to end in its quick form, resumption, the
+verdict logic on synthetic numbers, the sizing, the reference numbers and the CLI."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import pytest
+
+from volt3d import paper
+from volt3d.cli import main
+
+
+@pytest.fixture(scope="module")
+def quick(tmp_path_factory, sample_root):
+    """The quick plan executed once: 2 categories × 5 objects, EVolT and VolT, 3 steps, 1 and 3 views."""
+    root = tmp_path_factory.mktemp("paper")
+    plan = paper.quick_plan(out=str(root / "runs"), results=str(root / "results"), doc=str(root / "doc.md"),
+                            real_root=str(sample_root))
+    return plan, paper.run_plan(plan, command="volt3d paper --quick")
+
+
+def test_quick_plan_writes_tables_claims_figures_and_document(quick):
+    plan, summary = quick
+    res = plan.results
+    for name in ("paper.json", "tables.md", "claims.md", "views.png", "bars.png", "divergence.png",
+                 "attention.png", "qualitative.png", "sim2real.png"):
+        assert (Path(res) / name).is_file(), name
+    saved = json.loads((Path(res) / "paper.json").read_text())
+    assert [c["claim"] for c in saved["claims"]] == ["C1", "C2", "C3", "C4", "C5"]
+    verdict = {c["claim"]: c["verdict"] for c in saved["claims"]}
+    assert verdict["C4"] == "holds"  # parameter counts of the paper presets, measured on the meta device
+    assert verdict["C3"] == verdict["C5"] == "not measured"  # no Pix2Vox-A, one depth in the quick plan
+    assert saved["dataset"]["sha256"] == paper.dataset_checksum(plan.data)
+    assert saved["dataset"]["split"] == {"train": 6, "val": 2, "test": 2}
+    for run in paper.plan_runs(plan):
+        marker = json.loads((plan.run_dir(run.name) / "paper-train.json").read_text())
+        assert marker["steps"] == marker["steps_planned"] == plan.steps and marker["stopped"] == "max_steps"
+        ev = json.loads((plan.run_dir(run.name) / "eval" / "results.json").read_text())
+        assert sorted(map(int, ev["per_view"])) == [1, 3] and ev["threshold_source"] == "val"
+    assert set(summary["iou"]) == set(summary["real"]) == {"evolt", "volt"}
+    assert set(summary["divergence"]) == {"volt", "evolt"} and len(summary["divergence"]["evolt"]) == 4
+    tables = (Path(res) / "tables.md").read_text()
+    assert "Table 2" in tables and "Table 3" in tables and "Pix2Vox-A" in tables  # Table 1 lists the paper's
+    doc = Path(plan.doc).read_text()
+    assert saved["dataset"]["sha256"] in doc and "## Verdicts" in doc and "0.738" in doc  # the paper's EVolT
+    assert "](results/qualitative.png)" in doc
+
+
+def test_second_call_skips_finished_runs(quick, monkeypatch):
+    plan, _ = quick
+
+    def refuse(*args, **kwargs):
+        raise AssertionError("a finished run was trained or evaluated again")
+
+    monkeypatch.setattr("volt3d.engine.train", refuse)
+    monkeypatch.setattr("volt3d.engine.evaluate", refuse)
+    weights = {r.name: plan.run_dir(r.name) / "checkpoints" / "best" / "model.safetensors"
+               for r in paper.plan_runs(plan)}
+    before = {k: p.stat().st_mtime_ns for k, p in weights.items()}
+    again = paper.run_plan(plan)
+    assert {k: p.stat().st_mtime_ns for k, p in weights.items()} == before
+    assert again["iou"] == quick[1]["iou"] and again["dataset"]["sha256"] == quick[1]["dataset"]["sha256"]
+
+
+def test_interrupted_run_resumes(quick, monkeypatch):
+    plan, _ = quick
+    run = next(r for r in paper.plan_runs(plan) if r.name == "volt")
+    (plan.run_dir("volt") / "paper-train.json").unlink()  # as if stopped before the run finished
+    calls = []
+    monkeypatch.setattr("volt3d.engine.train", lambda cfg, resume, command: calls.append((cfg, resume)))
+    info = paper.train_run(plan, run)
+    ((cfg, resume),) = calls
+    assert resume is True and cfg.model == "volt" and cfg.max_steps == plan.steps
+    assert cfg.out_dir == str(plan.run_dir("volt")) and cfg.batch_size == plan.train["batch_size"]
+    assert info["steps"] == plan.steps and (plan.run_dir("volt") / "paper-train.json").is_file()
+
+
+def test_run_names_and_unknown_only(tmp_path):
+    plan = paper.paper_plan(out=str(tmp_path))
+    names = [r.name for r in paper.plan_runs(plan)]
+    assert names[:7] == list(paper.PAPER_MODELS) and "evolt-seed1" in names
+    assert {"volt-L2", "volt-L6", "volt-L8", "evolt-L2", "evolt-L6", "evolt-L8"} <= set(names)
+    assert "volt-L4" not in names and len(names) == 14  # L = 4 is the small preset: the main run
+    with pytest.raises(ValueError, match="unknown runs"):
+        paper.run_plan(plan, only=["evolt-L3"])
+
+
+def _numbers(evolt24=0.70, volt24=0.66, evolt8=0.64, volt8=0.62, p2v8=0.60, p2v24=0.605,
+             d_evolt=(0.2, 0.18, 0.17, 0.16), d_volt=(0.2, 0.12, 0.08, 0.05),
+             depth_volt=(0.66, 0.66, 0.63, 0.60), depth_evolt=(0.69, 0.70, 0.70, 0.70)):
+    iou = {"evolt": {8: evolt8, 24: evolt24}, "volt": {8: volt8, 24: volt24},
+           "pix2vox_a": {8: p2v8, 24: p2v24}}
+    return {"iou": iou, "fscore": {m: {v: x - 0.2 for v, x in d.items()} for m, d in iou.items()},
+            "divergence": {"evolt": list(d_evolt), "volt": list(d_volt)},
+            "params": {"evolt": {"paper": 29.6e6, "small": 2.0e6},
+                       "pix2vox_a": {"paper": 114.2e6, "small": 1.4e6},
+                       "pix2vox_pp_a": {"paper": 96.3e6, "small": 1.4e6}},
+            "depth": {"volt": {L: {"iou": x} for L, x in zip((2, 4, 6, 8), depth_volt, strict=True)},
+                      "evolt": {L: {"iou": x} for L, x in zip((2, 4, 6, 8), depth_evolt, strict=True)}},
+            "noise": {"model": "evolt", "seeds": [0, 1], "iou": {8: [0.64, 0.635], 24: [0.70, 0.692]}}}
+
+
+def test_verdicts_hold_on_numbers_that_show_the_claims():
+    v = {c["claim"]: c for c in paper.verdicts(_numbers())}
+    assert {k: c["verdict"] for k, c in v.items()} == {k: "holds" for k in ("C1", "C2", "C3", "C4", "C5")}
+    assert v["C1"]["numbers"]["d_iou"] == pytest.approx(0.04)
+    assert v["C1"]["numbers"]["noise"] == pytest.approx(0.008)  # max |ΔIoU| of the two seeds at ≥ 8 views
+
+
+def test_verdicts_fail_on_numbers_that_contradict_them():
+    s = _numbers(evolt24=0.60, volt24=0.66, evolt8=0.58, d_evolt=(0.2, 0.1, 0.05, 0.02),
+                 d_volt=(0.2, 0.12, 0.08, 0.05), p2v24=0.65, depth_volt=(0.60, 0.62, 0.64, 0.66))
+    s["params"]["evolt"]["paper"] = 80e6
+    v = {c["claim"]: c["verdict"] for c in paper.verdicts(s)}
+    assert v == {k: "does not hold" for k in ("C1", "C2", "C3", "C4", "C5")}
+    within = {c["claim"]: c["verdict"] for c in paper.verdicts(_numbers(evolt24=0.665))}
+    assert within["C1"] == "not shown (within noise)"  # Δ 0.005 < the measured noise 0.008
+    assert paper.verdicts({})[0]["verdict"] == "not measured"
+
+
+def test_budget_sets_the_same_steps_for_every_run_within_the_budget(tmp_path):
+    small, big = paper.paper_plan(budget_minutes=60), paper.paper_plan(budget_minutes=120)
+    assert small.steps < big.steps and big.steps % 50 == 0 and paper.PaperPlan().steps == big.steps
+    assert sum(paper.estimate(big).values()) <= 120 * 60
+    over = paper.estimate(big, steps=big.steps + 50)
+    assert sum(over.values()) > 120 * 60  # the most steps that fit
+    cfgs = [paper.run_config(big, r) for r in paper.plan_runs(big)]
+    assert {c.max_steps for c in cfgs} == {big.steps} and {c.lr for c in cfgs} == {paper.TRAIN["lr"]}
+    assert {tuple(c.n_views_range) for c in cfgs} == {(1, 8)} and {c.seed for c in cfgs} == {0, 1}
+
+
+def test_reference_numbers_are_the_papers():
+    t2, t3 = paper.paper_table2(), paper.paper_table3()
+    assert len(t2) == 14 and t2["overall"]["evolt"] == (0.738, 0.497)
+    assert t2["03001627"]["volt"] == (0.645, 0.339)  # chair
+    assert t3["iou"]["evolt"][8] == 0.698 and t3["fscore"]["pix2vox_pp_a"][4] == 0.457
+    assert 24 not in t3["iou"]["r2n2"] and t3["iou"]["attsets"][24] == 0.694
+
+
+def test_dataset_checksum_covers_names_and_bytes(tmp_path):
+    (tmp_path / "a").mkdir()
+    (tmp_path / "a" / "x.txt").write_bytes(b"123")
+    first = paper.dataset_checksum(tmp_path)
+    assert paper.dataset_checksum(tmp_path) == first
+    (tmp_path / "a" / "x.txt").write_bytes(b"124")
+    second = paper.dataset_checksum(tmp_path)
+    (tmp_path / "a" / "x.txt").rename(tmp_path / "a" / "y.txt")
+    assert len({first, second, paper.dataset_checksum(tmp_path)}) == 3
+
+
+def test_cli_dry_run_and_help(capsys):
+    assert main(["paper", "--dry-run", "--budget-minutes", "90"]) == 0
+    out = capsys.readouterr().out
+    assert "14 runs of" in out and "train pix2vox_pp_a" in out and "eval evolt-seed1" in out
+    with pytest.raises(SystemExit):
+        main(["paper", "--help"])
+    assert "--budget-minutes" in capsys.readouterr().out
