@@ -12,7 +12,8 @@ and bf16, runs interleaved so that load from other processes hits both alike) an
 bf16 matmul GFLOP/s, so that each model's achieved FLOP/s reads as a fraction of it.
 
 Every (model, preset) runs in its own process, so each peak RSS is that model's alone. Wall times are
-medians; the load average at start and end is recorded because the CPU may be shared.
+the best of several repetitions after warm-up; the load average at start and end is recorded because
+the CPU may be shared.
 """
 
 from __future__ import annotations
@@ -22,7 +23,6 @@ import json
 import os
 import platform
 import resource
-import statistics
 import subprocess
 import sys
 import time
@@ -46,15 +46,17 @@ def peak_rss() -> int:
     return resource.getrusage(resource.RUSAGE_SELF).ru_maxrss * 1024
 
 
-def timed(fn, *, min_reps: int = 2, max_reps: int = 5, min_seconds: float = 2.0) -> float:
-    """Median wall time of ``fn()`` after one warm-up call."""
-    fn()
+def timed(fn, *, warmup: int = 1, min_reps: int = 2, max_reps: int = 5, min_seconds: float = 2.0) -> float:
+    """Best wall time of ``fn()`` after ``warmup`` calls: on a shared CPU the fastest repetition is the
+    one least disturbed by other processes (the convention of ``timeit``)."""
+    for _ in range(warmup):
+        fn()
     times: list[float] = []
     while len(times) < min_reps or (sum(times) < min_seconds and len(times) < max_reps):
         t0 = time.perf_counter()
         fn()
         times.append(time.perf_counter() - t0)
-    return statistics.median(times)
+    return min(times)
 
 
 def channels_last_2d(model: torch.nn.Module) -> torch.nn.Module:
@@ -110,7 +112,7 @@ def worker_train(name: str) -> dict:
         loss.backward()
         opt.step()
 
-    seconds = timed(step, min_reps=3, min_seconds=3.0)
+    seconds = timed(step, warmup=2, min_reps=3, min_seconds=3.0)  # bf16 kernels are set up in 2 steps
     return {"model": name, "batch": TRAIN_BATCH, "views": TRAIN_VIEWS, "seconds_per_step": seconds,
             "objects_per_s": TRAIN_BATCH / seconds, "peak_rss_gib": peak_rss() / GIB}
 
@@ -132,7 +134,7 @@ def worker_compare(names: list[str], M: int = 24, reps: int = 3) -> dict:
                     if rep:  # the first round is a warm-up
                         times[n][dtype].append(dt)
     out = {"views": M, "batch": 1,
-           "seconds": {n: {k: statistics.median(v) for k, v in t.items()} for n, t in times.items()}}
+           "seconds": {n: {k: min(v) for k, v in t.items()} for n, t in times.items()}}
     a, b = names
     out["speedup"] = {k: out["seconds"][b][k] / out["seconds"][a][k] for k in ("fp32", "bf16")}
     out["params_ratio"] = (sum(p.numel() for p in models[a].parameters())
@@ -214,7 +216,8 @@ def write_markdown(res: dict, path: Path) -> None:
         "",
         f"Machine: {res['machine']['cpu']}, {res['machine']['threads']} torch threads, torch "
         f"{res['machine']['torch']}. Load average at start / end: {res['loadavg_start']} / "
-        f"{res['loadavg_end']} (the CPU was shared with other processes; read speeds as lower bounds).",
+        f"{res['loadavg_end']} (the CPU was shared with other processes; times are the best of several "
+        "runs, speeds lower bounds).",
         f"Matmul ({res['matmul_n']}²): fp32 {fmt(mm['fp32'], 0)} GFLOP/s, bf16 {fmt(mm['bf16'], 0)} GFLOP/s.",
         "Produced by `.venv/bin/python benchmarks/bench_models.py`; raw numbers in `models.json`.",
         "",
