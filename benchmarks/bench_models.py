@@ -87,7 +87,7 @@ def worker_infer(name: str, preset: str) -> dict:
     for M in VIEWS:
         x = torch.randn(B, M, 3, model.input_size, model.input_size)
         with torch.inference_mode():
-            seconds = timed(lambda x=x: model(x))
+            seconds = timed(lambda x=x: model(x), min_reps=3, max_reps=6, min_seconds=3.0)
         flops = flops_per_object(name, preset, M)
         out["views"][str(M)] = {"batch": B, "seconds_per_batch": seconds, "objects_per_s": B / seconds,
                                 "gflops_per_object": flops / 1e9,
@@ -112,7 +112,8 @@ def worker_train(name: str) -> dict:
         loss.backward()
         opt.step()
 
-    seconds = timed(step, warmup=2, min_reps=3, min_seconds=3.0)  # bf16 kernels are set up in 2 steps
+    # Two warm-up steps: the bf16 kernels are set up over the first two.
+    seconds = timed(step, warmup=2, min_reps=5, max_reps=8, min_seconds=6.0)
     return {"model": name, "batch": TRAIN_BATCH, "views": TRAIN_VIEWS, "seconds_per_step": seconds,
             "objects_per_s": TRAIN_BATCH / seconds, "peak_rss_gib": peak_rss() / GIB}
 

@@ -587,8 +587,10 @@ def evaluate(checkpoint: str | Path, data_root: str | Path, split_file: str | Pa
                     fs.append(_fscores(pool, p[:keep].numpy(), v[:keep].numpy(), threshold))
                 tax += t
             ious = np.concatenate(ious)
-            fs = np.concatenate([f.result() if hasattr(f, "result") else f for f in fs])
-            s_iou, s_f = metrics.summarize(ious[:, ti], tax), metrics.summarize(fs, tax[: len(fs)])
+            fs = np.concatenate([f.result() if hasattr(f, "result") else f for f in fs] or [np.zeros(0)])
+            s_iou = metrics.summarize(ious[:, ti], tax)
+            s_f = metrics.summarize(fs, tax[: len(fs)]) if len(fs) else {"overall": None, "class_mean": None,
+                                                                         "per_category": {}}
             mean_t = ious[:, :nt].mean(0)
             per_view[str(m)] = {
                 "n": len(tax), "iou": s_iou["overall"], "iou_class_mean": s_iou["class_mean"],

@@ -134,13 +134,15 @@ def cmd_report(args: argparse.Namespace) -> int:
     return 0
 
 
-# bf16 autocast: 2x the fp32 throughput on this CPU (AMX); Dice beside BCE: IoU rises ~5x faster early on.
+# Measured on the 2-core machine: bf16 autocast doubles fp32 throughput (AMX); BCE + Dice reaches a given
+# val IoU in fewer steps than BCE alone; the horizontal flip (images mirrored, voxels not, as the field
+# does) is off, since it makes the targets inconsistent and a 10-minute run cannot afford the noise.
 DEMO_TRAIN = {"batch_size": 16, "n_views_range": [2, 8], "val_views": 8, "val_every": 4, "lr": 2e-3,
               "warmup_steps": 30, "epochs": 10_000, "log_every": 10, "loss": "bce+dice", "bf16": True,
-              "channels_last": True}
+              "channels_last": True, "preprocess": {"horizontal_flip": False}}
 
 
-def run_demo(out: Path, *, per_category: int = 40, minutes: float = 8.0, workers: int = 2, seed: int = 0,
+def run_demo(out: Path, *, per_category: int = 40, minutes: float = 10.0, workers: int = 2, seed: int = 0,
              views: tuple[int, ...] = EVAL_VIEWS, progress: bool = True, **train_overrides) -> Path:
     """The demo's steps, each skipped when its output exists (so a rerun resumes): returns report.html."""
     from volt3d.config import load_train_config
@@ -321,7 +323,7 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     p = parser("demo", cmd_demo)
     p.add_argument("--out", default="runs/demo", metavar="DIR", help="default runs/demo")
     p.add_argument("--per-category", type=int, default=40, help="objects per category (default 40)")
-    p.add_argument("--minutes", type=float, default=8.0, help="training time budget (default 8)")
+    p.add_argument("--minutes", type=float, default=10.0, help="training time budget (default 10)")
     p.add_argument("--workers", type=int, default=2, help="processes for generation and loading (default 2)")
     p.add_argument("--views", type=_views, default=list(EVAL_VIEWS), metavar="1,2,...",
                    help="evaluation view counts")
