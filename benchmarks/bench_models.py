@@ -87,7 +87,7 @@ def worker_infer(name: str, preset: str) -> dict:
     for M in VIEWS:
         x = torch.randn(B, M, 3, model.input_size, model.input_size)
         with torch.inference_mode():
-            seconds = timed(lambda x=x: model(x), min_reps=3, max_reps=6, min_seconds=3.0)
+            seconds = timed(lambda x=x: model(x), min_reps=3, max_reps=30, min_seconds=4.0)
         flops = flops_per_object(name, preset, M)
         out["views"][str(M)] = {"batch": B, "seconds_per_batch": seconds, "objects_per_s": B / seconds,
                                 "gflops_per_object": flops / 1e9,
@@ -147,7 +147,7 @@ def matmul_gflops(n: int = 2048) -> dict:
     out = {}
     for label, dtype in (("fp32", torch.float32), ("bf16", torch.bfloat16)):
         a, b = torch.randn(n, n, dtype=dtype), torch.randn(n, n, dtype=dtype)
-        seconds = timed(lambda a=a, b=b: a @ b, min_reps=5, max_reps=20, min_seconds=2.0)
+        seconds = timed(lambda a=a, b=b: a @ b, min_reps=5, max_reps=300, min_seconds=3.0)
         out[label] = 2 * n ** 3 / seconds / 1e9
     return out
 
