@@ -227,6 +227,12 @@ def write_markdown(res: dict, path: Path) -> None:
         "FLOPs per object from `torch.utils.flop_counter.FlopCounterMode` (a multiply-add counts 2). Batch 4 "
         "(small) or 1 (paper). Peak RSS is the process's, after the runs up to that M.",
         "",
+        "Small-preset inference runs tiny kernels: on a shared CPU each parallel op can wait a scheduler "
+        "slice for its second thread (a profile of EVolT-small at B=4, M=1 under load shows 5-7 ms per "
+        "LayerNorm or ReLU call), so those rows measure the load more than the model. The training rows "
+        "(batch 16 x 8 views) and the paper presets run large kernels and are less affected; the matmul "
+        "peak is measured under the same load, so a model can exceed its \"100 %\".",
+        "",
         "| model | preset | input | params (M) | GFLOP/obj M=1 / 8 / 24 | obj/s M=1 / 8 / 24 "
         "| % of fp32 matmul peak (M=24) | peak RSS GiB (M=24) |",
         "|---|---|---|---|---|---|---|---|",
@@ -272,6 +278,8 @@ def main() -> None:
     parser.add_argument("--models", nargs="*", default=None, help="models to run (default: all registered)")
     parser.add_argument("--threads", type=int, default=None,
                         help="torch threads in every worker (default: torch's own, one per core)")
+    parser.add_argument("--markdown-only", action="store_true",
+                        help="rewrite STEM.md from an existing STEM.json without measuring")
     parser.add_argument("--params", action="store_true", help="print the parameter tables only (seconds)")
     parser.add_argument("--out", type=Path, default=Path(__file__).resolve().parent / "models",
                         help="output stem: writes STEM.json and STEM.md")
@@ -286,6 +294,9 @@ def main() -> None:
         return
     if args.params:
         print(params_table())
+        return
+    if args.markdown_only:
+        write_markdown(json.loads(args.out.with_suffix(".json").read_text()), args.out.with_suffix(".md"))
         return
     names = args.models or list_models()
     res: dict = {"loadavg_start": [round(v, 2) for v in os.getloadavg()],
