@@ -6,7 +6,6 @@ import json
 from pathlib import Path
 
 import pytest
-import torch
 
 from volt3d.cli import main
 from volt3d.data.procedural.generate import generate_dataset
@@ -15,13 +14,7 @@ TINY = "{input_size: 32, small_channels: [8, 16], d: 32, heads: 2, d_ff: 64, enc
 CATEGORIES = ["03001627", "04379243"]  # chair, table
 
 
-@pytest.fixture(scope="module", autouse=True)
-def one_thread():
-    # The 2-core test machine is shared: one intra-op thread per test process avoids oversubscription.
-    n = torch.get_num_threads()
-    torch.set_num_threads(1)
-    yield
-    torch.set_num_threads(n)
+pytestmark = pytest.mark.usefixtures("one_thread")
 
 
 @pytest.fixture(scope="module")

@@ -67,13 +67,7 @@ def toy_root(root: Path, n: dict[str, int], views: int = 6, seed: int = 0) -> Pa
     return root
 
 
-@pytest.fixture(scope="module", autouse=True)
-def one_thread():
-    # The 2-core test machine is shared: one intra-op thread per test process avoids oversubscription.
-    n = torch.get_num_threads()
-    torch.set_num_threads(1)
-    yield
-    torch.set_num_threads(n)
+pytestmark = pytest.mark.usefixtures("one_thread")
 
 
 @pytest.fixture(scope="module")
