@@ -3,6 +3,8 @@
 from __future__ import annotations
 
 import json
+import subprocess
+import sys
 from pathlib import Path
 
 import pytest
@@ -100,12 +102,27 @@ def test_clear_errors(run, data, tmp_path, capsys):
 
 
 def test_help_is_complete(capsys):
-    from volt3d import engine
+    from volt3d import evaluation, images, inference
     from volt3d.cli import engine as cli_engine
+    from volt3d.cli import inference as cli_inference
 
-    assert cli_engine.EVAL_VIEWS == engine.EVAL_VIEWS
-    for cmd in ("train", "evaluate", "analyze", "report", "demo"):
+    assert cli_engine.EVAL_VIEWS == evaluation.EVAL_VIEWS
+    for name, value in [("FORMATS", inference.FORMATS), ("MAX_VIEWS", inference.MAX_VIEWS),
+                        ("METHODS", inference.METHODS), ("MAX_PIXELS", images.MAX_PIXELS),
+                        ("MAX_FILE_BYTES", images.MAX_FILE_BYTES)]:
+        assert getattr(cli_inference, name) == value, name
+    for cmd in ("train", "evaluate", "analyze", "report", "demo", "reconstruct", "app"):
         with pytest.raises(SystemExit):
             main([cmd, "--help"])
         out = capsys.readouterr().out
         assert out.startswith(f"usage: volt3d {cmd}") and "--debug" in out
+
+
+def test_parser_imports_no_torch():
+    """Building the parser, all ``volt3d --help`` does, imports no torch, trimesh or scipy (seconds of
+    start-up): each command imports what it needs when it runs."""
+    code = ("import sys, volt3d.cli; volt3d.cli.build_parser(); "
+            "print(sorted({'torch', 'trimesh', 'scipy'} & set(sys.modules)))")
+    proc = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=120)
+    assert proc.returncode == 0, proc.stderr[-3000:]
+    assert proc.stdout.strip() == "[]"

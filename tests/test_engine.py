@@ -19,7 +19,7 @@ import torch.nn.functional as F
 import yaml
 from PIL import Image
 
-from volt3d import engine
+from volt3d import engine, evaluation
 from volt3d.config import TrainConfig, load_train_config, to_dict
 from volt3d.data.binvox import write_binvox
 
@@ -142,7 +142,7 @@ def test_overfits_four_objects(tmp_path):
              "horizontal_flip": False, "channel_permutation": False}
     run = engine.train(config(root, tmp_path / "run", max_steps=300, epochs=10**6, batch_size=4, lr=1e-2,
                               warmup_steps=5, val_views=4, val_every=150, log_every=25, preprocess=plain))
-    results = engine.evaluate(run, root, views=[1, 4], num_workers=0, fscore_workers=1, progress=False)
+    results = evaluation.evaluate(run, root, views=[1, 4], num_workers=0, fscore_workers=1, progress=False)
     assert results["per_view"]["4"]["iou"] > 0.9
     assert results["per_view"]["1"]["iou"] > 0.9 and results["per_view"]["4"]["fscore"] > 0.6
     first = json.loads((run / "metrics.jsonl").read_text().splitlines()[0])
@@ -172,6 +172,26 @@ def test_time_budget_bf16_channels_last(data, tmp_path):
     assert any("val_iou" in r for r in records)
     assert json.loads((run / "checkpoints" / "last" / "meta.json").read_text())["step"] == 1
     assert (run / "checkpoints" / "best" / "model.safetensors").is_file()
+
+
+def test_channels_last_trains_a_3d_cnn(data, tmp_path, monkeypatch):
+    """channels_last reaches the 2-D convolutions only: Pix2Vox's Conv3d kernels have no 4-D layout."""
+    built, create = [], engine.create_model
+
+    def create_model(*args, **kwargs):
+        built.append(create(*args, **kwargs))
+        return built[-1]
+
+    monkeypatch.setattr(engine, "create_model", create_model)
+    run = engine.train(config(data, tmp_path / "p", model="pix2vox_f", model_overrides={}, max_steps=2,
+                              channels_last=True))
+    assert json.loads((run / "checkpoints" / "last" / "meta.json").read_text())["step"] == 2
+    (model,) = built
+    convs = [m for m in model.modules() if isinstance(m, torch.nn.Conv2d | torch.nn.Conv3d)]
+    assert {type(m) for m in convs} == {torch.nn.Conv2d, torch.nn.Conv3d}
+    for m in convs:
+        fmt = torch.channels_last if isinstance(m, torch.nn.Conv2d) else torch.contiguous_format
+        assert m.weight.is_contiguous(memory_format=fmt), m
 
 
 def test_lr_schedule_warmup_then_cosine():

@@ -55,7 +55,7 @@ def test_second_call_skips_finished_runs(quick, monkeypatch):
         raise AssertionError("a finished run was trained or evaluated again")
 
     monkeypatch.setattr("volt3d.engine.train", refuse)
-    monkeypatch.setattr("volt3d.engine.evaluate", refuse)
+    monkeypatch.setattr("volt3d.evaluation.evaluate", refuse)
     weights = {r.name: plan.run_dir(r.name) / "checkpoints" / "best" / "model.safetensors"
                for r in paper.plan_runs(plan)}
     before = {k: p.stat().st_mtime_ns for k, p in weights.items()}

@@ -1,13 +1,13 @@
-"""Training and evaluation loops: the only loop code in volt3d.
+"""Training and inference loops: the only loop code in volt3d.
 
 - :func:`train` (``volt3d train``): AdamW (β = 0.9, 0.999, Sec. 4.1 of the paper), linear warm-up then
   cosine decay, decoupled weight decay on matrices only, gradient clipping, bf16 autocast, optional
   channels_last and torch.compile, gradient accumulation, a fixed or random number of training views,
-  validation IoU every epoch, best-by-val and last checkpoints, exact resume, DDP under ``torchrun``.
+  validation IoU every epoch, best-by-val and last checkpoints, exact resume, DDP under ``torchrun``
+  (processes and devices: :mod:`volt3d.distributed`).
 - :func:`train_one_epoch` and :func:`predict`: the two loops everything else calls.
-- :func:`evaluate` (``volt3d evaluate``): the field's protocol. The threshold is chosen on val and
-  applied to test; IoU (sample-weighted and class mean), the max over thresholds (labelled, for
-  published numbers only) and F-Score@1 % per number of views and per category.
+- The field's evaluation protocol (``volt3d evaluate``) is :mod:`volt3d.evaluation`, which calls
+  :func:`predict`.
 
 Shapes, once: B objects, M views, S input side; images (B, M, 3, S, S), voxels and logits (B, 32, 32, 32).
 """
@@ -16,15 +16,14 @@ from __future__ import annotations
 
 import contextlib
 import dataclasses
+import itertools
 import json
 import math
-import multiprocessing
 import random
 import shlex
 import time
 import warnings
 from collections.abc import Callable, Iterator, Sequence
-from concurrent.futures import ProcessPoolExecutor
 from pathlib import Path
 
 import numpy as np
@@ -35,52 +34,13 @@ import yaml
 from tqdm.auto import tqdm
 
 from volt3d import metrics
-from volt3d.checkpoint import atomic_write_json, load_model, load_training_state, save_checkpoint, update_meta
+from volt3d.checkpoint import atomic_write_json, load_training_state, save_checkpoint
 from volt3d.config import TrainConfig, apply_overrides, to_dict
-from volt3d.data.r2n2 import ShapeNetR2N2, load_split, rendering_dir, rendering_names, split_items
+from volt3d.data.r2n2 import ShapeNetR2N2, load_split, split_items
 from volt3d.data.transforms import Preprocess, PreprocessConfig
+from volt3d.distributed import DistInfo, all_reduce, setup_distributed
 from volt3d.losses import get_loss
 from volt3d.models import create_model
-
-EVAL_VIEWS = (1, 2, 3, 4, 5, 8, 12, 16, 20, 24)
-
-
-# ---- processes and devices ---------------------------------------------------------------------------
-
-@dataclasses.dataclass(frozen=True)
-class DistInfo:
-    """Where this process runs: ``rank`` of ``world`` processes, on ``device``."""
-
-    rank: int = 0
-    world: int = 1
-    device: torch.device = torch.device("cpu")
-
-    @property
-    def main(self) -> bool:
-        return self.rank == 0
-
-
-def setup_distributed(device: str = "auto") -> DistInfo:
-    """Join the process group started by ``torchrun`` (NCCL on GPUs, gloo on CPU), or use one the caller
-    initialised; a single process otherwise. ``device``: "auto", "cpu", "cuda" or "cuda:K"."""
-    cuda = torch.cuda.is_available() and device != "cpu"
-    if not dist.is_initialized() and dist.is_torchelastic_launched():
-        dist.init_process_group("nccl" if cuda else "gloo")
-    rank, world = (dist.get_rank(), dist.get_world_size()) if dist.is_initialized() else (0, 1)
-    dev = torch.device(("cuda" if cuda else "cpu") if device == "auto" else device)
-    if dev.type == "cuda":
-        dev = torch.device("cuda", dev.index if dev.index is not None else rank % torch.cuda.device_count())
-        torch.cuda.set_device(dev)
-    return DistInfo(rank, world, dev)
-
-
-def _reduce(info: DistInfo, x: torch.Tensor, op=dist.ReduceOp.SUM) -> torch.Tensor:
-    if info.world > 1:
-        dev = info.device if dist.get_backend() == "nccl" else torch.device("cpu")
-        y = x.to(dev)
-        dist.all_reduce(y, op=op)
-        return y.to(x.device)
-    return x
 
 
 def _key_seed(*key: int) -> int:
@@ -179,6 +139,16 @@ def _to_device(batch: dict, info: DistInfo, channels_last: bool) -> tuple[torch.
     return images, batch["voxels"].to(info.device, non_blocking=True)
 
 
+def channels_last_2d(model: nn.Module) -> nn.Module:
+    """``model`` (in place) with every 4-D parameter and buffer (2-D conv kernels) in channels_last; 5-D ones
+    (Conv3d kernels of Pix2Vox, 3D-R2N2, AttSets) are left as they are, where
+    ``model.to(memory_format=torch.channels_last)`` would raise on them."""
+    for t in itertools.chain(model.parameters(), model.buffers()):
+        if t.dim() == 4:
+            t.data = t.data.contiguous(memory_format=torch.channels_last)
+    return model
+
+
 # ---- optimisation -----------------------------------------------------------------------------------------
 
 def build_optimizer(model: nn.Module, cfg: TrainConfig) -> torch.optim.AdamW:
@@ -239,7 +209,7 @@ def train_one_epoch(model: nn.Module, loader, optimizer: torch.optim.Optimizer, 
                 logits = model(images)
             loss = loss_fn(logits.float(), voxels)
             ok = torch.isfinite(loss.detach()).float()
-            ok = bool(_reduce(info, ok, dist.ReduceOp.MIN) > 0)  # every rank skips together
+            ok = bool(all_reduce(info, ok, dist.ReduceOp.MIN) > 0)  # every rank skips together
             if ok:
                 (loss / cfg.grad_accum).backward()
                 losses.append(float(loss.detach()))
@@ -310,7 +280,7 @@ def validate(model: nn.Module, loader, *, thresholds: Sequence[float], info: Dis
     for probs, voxels, _ in predict(model, loader, info=info, bf16=bf16, channels_last=channels_last):
         sums += torch.from_numpy(metrics.iou_batch(probs, voxels, thresholds).sum(0))
         n += len(probs)
-    sums, n = _reduce(info, sums), _reduce(info, n)
+    sums, n = all_reduce(info, sums), all_reduce(info, n)
     return {str(t): float(s / max(float(n), 1.0)) for t, s in zip(thresholds, sums, strict=True)}
 
 
@@ -392,7 +362,7 @@ def train(cfg: TrainConfig, *, resume: bool = False, command: str | Sequence[str
 
     model.to(info.device)
     if cfg.channels_last:
-        model.to(memory_format=torch.channels_last)
+        channels_last_2d(model)
     optimizer = build_optimizer(model, cfg)
     state = LoopState()
     last, best = run / "checkpoints" / "last", run / "checkpoints" / "best"
@@ -444,7 +414,7 @@ def train(cfg: TrainConfig, *, resume: bool = False, command: str | Sequence[str
         if cfg.max_steps is not None and s.step >= cfg.max_steps:
             return "max_steps"
         out_of_time = torch.tensor(float(budget is not None and s.elapsed >= budget))
-        if budget is not None and _reduce(info, out_of_time, dist.ReduceOp.MAX) > 0:
+        if budget is not None and all_reduce(info, out_of_time, dist.ReduceOp.MAX) > 0:
             return "time_budget"
         if cfg.ckpt_every_steps and s.step % cfg.ckpt_every_steps == 0:
             checkpoint(s, None)
@@ -504,132 +474,3 @@ def train(cfg: TrainConfig, *, resume: bool = False, command: str | Sequence[str
                      "elapsed_s": state.elapsed})
             log.close()
     return run
-
-
-# ---- evaluation protocol ----------------------------------------------------------------------
-
-def _fscores(pool: ProcessPoolExecutor | None, probs: np.ndarray, voxels: np.ndarray, threshold: float):
-    pred, gt = probs >= threshold, voxels > 0.5
-    if pool is None:
-        return metrics.fscore_batch(pred, gt)
-    return pool.submit(metrics.fscore_batch, pred, gt)
-
-
-def _check_views(dataset: ShapeNetR2N2, views: Sequence[int]) -> None:
-    t, m = dataset.items[0]
-    directory = rendering_dir(dataset.root, t, m)
-    available = len(rendering_names(directory))
-    if max(views) > available:
-        raise ValueError(f"views {max(views)} requested, but objects have {available} renderings "
-                         f"(e.g. {directory}); choose --views up to {available}")
-
-
-def evaluate(checkpoint: str | Path, data_root: str | Path, split_file: str | Path | None = None,
-             views: Sequence[int] = EVAL_VIEWS, out: str | Path | None = None, *,
-             val_views: int | None = None, thresholds: Sequence[float] = metrics.THRESHOLDS,
-             categories: Sequence[str] | None = None,
-             batch_size: int = 8, num_workers: int = 2, device: str = "auto", bf16: bool = False,
-             fscore_max_objects: int | None = None, fscore_workers: int = 2, progress: bool = True) -> dict:
-    """The field's protocol on the test split of ``data_root``; writes ``results.json`` and ``results.md``
-    to ``out`` (default: ``RUN/eval`` for a checkpoint inside ``RUN/checkpoints``) and returns the results.
-
-    1. Threshold on val: the sample-weighted mean val IoU at each of ``thresholds`` with ``val_views``
-       views (default max(views)); the argmax is the threshold (stored into the checkpoint's meta).
-    2. Test, for each M in ``views``, the first M renderings of each object: IoU at the val threshold
-       (sample-weighted mean, the Pix2Vox-family number, and class mean), the max over thresholds of the
-       sample-weighted test IoU (labelled: it peeks at test, for comparison with published numbers only),
-       F-Score@1 % at the val threshold (``metrics.fscore``; in ``fscore_workers`` processes, on the first
-       ``fscore_max_objects`` test objects if given), all per category too.
-    """
-    info = setup_distributed(device)
-    model, meta = load_model(checkpoint, map_location=info.device)
-    views = sorted({int(v) for v in views})
-    if not views or views[0] < 1:
-        raise ValueError(f"views must be positive view counts, found {views}")
-    pre = apply_overrides(PreprocessConfig(input_size=model.input_size), dict(meta.get("preprocess") or {}))
-    split_file = _split_file(data_root, split_file)
-    entries = load_split(split_file)
-    names = {e["taxonomy_id"]: e["taxonomy_name"] for e in entries}
-    common = dict(root=data_root, split_file=split_file, categories=categories,
-                  preprocess=Preprocess(pre, train=False), view_selection="first")
-    loader_kw = dict(batch_size=batch_size, num_workers=num_workers, device=info.device, persistent=False)
-    run_kw = dict(info=info, bf16=bf16)
-
-    val_views = val_views or views[-1]
-    threshold, source, val_iou = float(meta.get("threshold", 0.3)), "checkpoint", {}
-    if split_items(entries, "val", categories):
-        val_set = ShapeNetR2N2(split="val", n_views=val_views, **common)
-        _check_views(val_set, [val_views])
-        ious = np.concatenate([metrics.iou_batch(p, v, thresholds) for p, v, _ in
-                               predict(model, _loader(val_set, **loader_kw), **run_kw,
-                                       progress=f"val @{val_views} views" if progress else None)])
-        threshold, source = metrics.choose_threshold(ious, thresholds), "val"
-        val_iou = {str(t): float(x) for t, x in zip(thresholds, ious.mean(0), strict=True)}
-    else:
-        warnings.warn(f"no val objects in {split_file or 'the packaged split'}; using the checkpoint's "
-                      f"threshold {threshold}", RuntimeWarning, stacklevel=2)
-    eval_t = list(thresholds) + ([threshold] if threshold not in thresholds else [])
-    ti, nt = eval_t.index(threshold), len(thresholds)
-
-    ctx = multiprocessing.get_context("fork") if "fork" in multiprocessing.get_all_start_methods() else None
-    pool = ProcessPoolExecutor(fscore_workers, mp_context=ctx) if fscore_workers > 1 and ctx else None
-    per_view = {}
-    try:
-        for m in views:
-            test_set = ShapeNetR2N2(split="test", n_views=m, **common)
-            _check_views(test_set, [m])
-            ious, fs, tax = [], [], []
-            for p, v, t in predict(model, _loader(test_set, **loader_kw), **run_kw,
-                                   progress=f"test @{m} views" if progress else None):
-                ious.append(metrics.iou_batch(p, v, eval_t))
-                keep = len(p) if fscore_max_objects is None else max(0, fscore_max_objects - len(tax))
-                if keep:
-                    fs.append(_fscores(pool, p[:keep].numpy(), v[:keep].numpy(), threshold))
-                tax += t
-            ious = np.concatenate(ious)
-            fs = np.concatenate([f.result() if hasattr(f, "result") else f for f in fs] or [np.zeros(0)])
-            s_iou = metrics.summarize(ious[:, ti], tax)
-            s_f = metrics.summarize(fs, tax[: len(fs)]) if len(fs) else {"overall": None, "class_mean": None,
-                                                                         "per_category": {}}
-            mean_t = ious[:, :nt].mean(0)
-            per_view[str(m)] = {
-                "n": len(tax), "iou": s_iou["overall"], "iou_class_mean": s_iou["class_mean"],
-                "iou_max_over_thresholds": float(mean_t.max()),
-                "iou_per_threshold": {str(t): float(x) for t, x in zip(thresholds, mean_t, strict=True)},
-                "fscore": s_f["overall"], "fscore_class_mean": s_f["class_mean"], "fscore_n": len(fs),
-                "per_category": {c: {"name": names.get(c, c), "n": d["n"], "iou": d["mean"],
-                                     "fscore": s_f["per_category"].get(c, {}).get("mean")}
-                                 for c, d in s_iou["per_category"].items()}}
-            if progress:
-                r = per_view[str(m)]
-                print(f"views {m:>2}: IoU {r['iou']:.4f} (class mean {r['iou_class_mean']:.4f}, max over "
-                      f"thresholds {r['iou_max_over_thresholds']:.4f}), F-Score@1% {r['fscore']:.4f}")
-    finally:
-        if pool is not None:
-            pool.shutdown()
-
-    results = {"model": meta["model"], "checkpoint": str(checkpoint), "threshold": threshold,
-               "threshold_source": source, "thresholds": list(thresholds), "val_views": val_views,
-               "val_iou": val_iou, "data_root": str(data_root), "per_view": per_view}
-    if source == "val":
-        try:
-            update_meta(checkpoint, threshold=threshold, threshold_source="val",
-                        metrics={**meta.get("metrics", {}), "val_iou": val_iou, "val_views": val_views})
-        except FileNotFoundError as e:  # a legacy .pth with its meta inside: nothing to update
-            warnings.warn(f"threshold not stored: {e}", RuntimeWarning, stacklevel=2)
-    out = Path(out) if out is not None else eval_dir(checkpoint)
-    atomic_write_json(out / "results.json", results)
-    from volt3d.report import results_tables
-
-    (out / "results.md").write_text(results_tables(results) + "\n")
-    return results
-
-
-def eval_dir(checkpoint: str | Path) -> Path:
-    """Where :func:`evaluate` writes by default: ``RUN/eval`` for a checkpoint of run directory RUN."""
-    p = Path(checkpoint).resolve()
-    if (p / "checkpoints").is_dir():
-        return p / "eval"
-    if p.parent.name == "checkpoints":
-        return p.parent.parent / "eval"
-    return (p if p.is_dir() else p.parent) / "eval"

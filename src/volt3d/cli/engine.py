@@ -8,7 +8,7 @@ import shlex
 import time
 from pathlib import Path
 
-# volt3d.engine.EVAL_VIEWS, repeated so that building the parser does not import torch.
+# volt3d.evaluation.EVAL_VIEWS, repeated so that building the parser does not import torch.
 EVAL_VIEWS = (1, 2, 3, 4, 5, 8, 12, 16, 20, 24)
 
 TRAIN_EPILOG = """\
@@ -103,7 +103,7 @@ def cmd_train(args: argparse.Namespace) -> int:
 
 
 def cmd_evaluate(args: argparse.Namespace) -> int:
-    from volt3d.engine import eval_dir, evaluate
+    from volt3d.evaluation import eval_dir, evaluate
 
     _threads(args)
     results = evaluate(args.checkpoint, args.data, split_file=args.split_file, views=args.views, out=args.out,
@@ -148,7 +148,8 @@ def run_demo(out: Path, *, per_category: int = 40, minutes: float = 10.0, worker
     from volt3d.config import load_train_config
     from volt3d.data.check import check_dataset
     from volt3d.data.procedural.generate import generate_dataset
-    from volt3d.engine import eval_dir, evaluate, train
+    from volt3d.engine import train
+    from volt3d.evaluation import eval_dir, evaluate
 
     out.mkdir(parents=True, exist_ok=True)
     data, run = out / "data", out / "evolt-small"

@@ -6,6 +6,14 @@ import argparse
 import sys
 from pathlib import Path
 
+# volt3d.inference's FORMATS, MAX_VIEWS, METHODS and volt3d.images' MAX_PIXELS, MAX_FILE_BYTES, repeated so
+# that building the parser does not import torch, trimesh or scipy.
+FORMATS = (".glb", ".obj", ".ply", ".binvox", ".npy")
+MAX_VIEWS = 64
+METHODS = ("marching_cubes", "cubes")
+MAX_PIXELS = 50_000_000
+MAX_FILE_BYTES = 64 * 2**20
+
 RECONSTRUCT_HELP = """\
 Reconstruct one object from 1 to --max-views images of it (any size; PNG, JPEG, WebP, ...).
 
@@ -31,9 +39,6 @@ example:
 
 
 def register(subparsers: argparse._SubParsersAction) -> None:
-    from volt3d.images import MAX_FILE_BYTES, MAX_PIXELS
-    from volt3d.inference import FORMATS, MAX_VIEWS, METHODS
-
     raw = argparse.RawDescriptionHelpFormatter
     p = subparsers.add_parser("reconstruct", help="reconstruct an object from your own images",
                               description=RECONSTRUCT_HELP, formatter_class=raw)

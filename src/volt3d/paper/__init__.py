@@ -1,0 +1,82 @@
+"""The paper's evidence regenerated on the procedural benchmark (``volt3d paper``, ``make paper``).
+
+A plan of runs, executed in order and resumable: generate ``procedural-13`` (13 categories × N objects,
+70/10/20, seed 0; the sha256 of its bytes is recorded); train VolT, VolT+, EVolT, Pix2Vox-A,
+Pix2Vox++/A, 3D-R2N2 and AttSets (small presets) under one budget; evaluate each at 1, 2, 3, 4, 5, 8,
+12, 16, 20, 24 views with the val-chosen threshold (IoU, F-Score@1 %); the depth ablation (VolT and
+EVolT with L ∈ {2, 4, 6, 8} encoder blocks); one EVolT repeat with another seed (run-to-run noise);
+every model on the real R2N2 sample; the divergence analysis VolT vs EVolT (Fig. 4, Fig. 5, the
+supplement's KDE); the qualitative figure. Then Tables 1-3, the figures, the verdict on each claim
+C1-C5 computed from the measured numbers (:func:`verdicts`), and ``docs/paper-results.md``.
+
+The budget is the same for every run: the same number of optimiser steps with the same recipe
+(:data:`TRAIN`: batch 16, 1..8 training views drawn per step, AdamW lr 1e-3, warm-up then cosine,
+bf16). The number of steps follows from ``budget_minutes`` through the cost table
+:data:`TRAIN_CPU_S`, so one budget gives the same runs on any machine. A time cap per run (1.5× its
+planned time) stops a run on a machine much slower than planned; the results then say so.
+
+:mod:`~volt3d.paper.plan` holds the plan, the recipe and the cost table; :mod:`~volt3d.paper.runner` executes
+it; :mod:`~volt3d.paper.claims` turns the measured numbers into verdicts; :mod:`~volt3d.paper.results` writes
+the tables, figures and the document. Every public name is re-exported here (``from volt3d.paper import X``).
+"""
+
+from volt3d.paper.claims import ASSUMED_TOL, CLAIMS, MIN_TOL, count_params, summarize, tolerance, verdicts
+from volt3d.paper.plan import (
+    DEPTHS,
+    FSCORE_CPU_S,
+    GENERATE_CPU_S,
+    INFER_CPU_S,
+    LOAD_CPU_S,
+    PAPER_MODELS,
+    PAPER_PARAMS_M,
+    PAPER_T2,
+    PAPER_T2_MODELS,
+    PAPER_T3,
+    PAPER_T3_VIEWS,
+    REPORT_WALL_S,
+    SMALL_ENC_LAYERS,
+    TRAIN,
+    TRAIN_CPU_S,
+    WALL_PER_CPU_S,
+    PaperPlan,
+    RunSpec,
+    estimate,
+    label,
+    measure_costs,
+    paper_plan,
+    paper_table2,
+    paper_table3,
+    plan_runs,
+    quick_plan,
+    split_sizes,
+    steps_for_budget,
+)
+from volt3d.paper.results import (
+    compare_previous,
+    document,
+    environment,
+    figures,
+    plot_bars,
+    plot_depth,
+    plot_reconstructions,
+    tables,
+)
+from volt3d.paper.runner import (
+    Progress,
+    dataset_checksum,
+    evaluate_run,
+    prepare_data,
+    run_config,
+    run_plan,
+    train_run,
+    write_results,
+)
+
+__all__ = ["ASSUMED_TOL", "CLAIMS", "DEPTHS", "FSCORE_CPU_S", "GENERATE_CPU_S", "INFER_CPU_S", "LOAD_CPU_S",
+           "MIN_TOL", "PAPER_MODELS", "PAPER_PARAMS_M", "PAPER_T2", "PAPER_T2_MODELS", "PAPER_T3",
+           "PAPER_T3_VIEWS", "PaperPlan", "Progress", "REPORT_WALL_S", "RunSpec", "SMALL_ENC_LAYERS", "TRAIN",
+           "TRAIN_CPU_S", "WALL_PER_CPU_S", "compare_previous", "count_params", "dataset_checksum",
+           "document", "environment", "estimate", "evaluate_run", "figures", "label", "measure_costs",
+           "paper_plan", "paper_table2", "paper_table3", "plan_runs", "plot_bars", "plot_depth",
+           "plot_reconstructions", "prepare_data", "quick_plan", "run_config", "run_plan", "split_sizes",
+           "steps_for_budget", "summarize", "tables", "tolerance", "train_run", "verdicts", "write_results"]

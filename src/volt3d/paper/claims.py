@@ -1,0 +1,175 @@
+"""The measured numbers of a plan's finished runs (:func:`summarize`) and the verdict on each of the
+paper's claims C1-C5 computed from them (:func:`verdicts`), against the run-to-run noise."""
+
+from __future__ import annotations
+
+import json
+from collections.abc import Sequence
+from pathlib import Path
+from typing import Any
+
+from volt3d.paper.plan import SMALL_ENC_LAYERS, PaperPlan, RunSpec, label
+
+
+def _read(path: Path) -> dict | None:
+    return json.loads(path.read_text()) if path.is_file() else None
+
+
+def count_params(model: str, preset: str, **overrides) -> int:
+    """Parameters of a registered model, built on the meta device (no memory, no time)."""
+    import torch
+
+    from volt3d.models import create_model
+
+    with torch.device("meta"):
+        return sum(p.numel() for p in create_model(model, preset, **overrides).parameters())
+
+
+def summarize(plan: PaperPlan, runs: Sequence[RunSpec]) -> dict[str, Any]:
+    """The measured numbers of every finished run: ``iou``/``fscore`` {model: {views: x}}, ``per_category``
+    (largest view count), ``depth`` {model: {L: {iou, fscore}}}, ``noise`` (seed repeat), ``real``,
+    ``params``, ``training``; the analysis adds ``divergence``."""
+    evals = {r.name: _read(plan.run_dir(r.name) / "eval" / "results.json") for r in runs}
+    s: dict[str, Any] = {"iou": {}, "fscore": {}, "per_category": {}, "depth": {}, "real": {}, "training": {},
+                         "thresholds": {}, "noise": None, "views": list(plan.views)}
+    v_max = max(plan.views)
+    for r in runs:
+        ev = evals[r.name]
+        s["training"][r.name] = _read(plan.run_dir(r.name) / "paper-train.json")
+        if ev is None:
+            continue
+        pv = {int(v): x for v, x in ev["per_view"].items()}
+        if r.role == "main":
+            s["iou"][r.model] = {v: x["iou"] for v, x in sorted(pv.items())}
+            s["fscore"][r.model] = {v: x["fscore"] for v, x in sorted(pv.items())}
+            s["per_category"][r.model] = pv[v_max]["per_category"]
+            s["thresholds"][r.model] = ev["threshold"]
+            real = _read(plan.run_dir(r.name) / "real" / "results.json")
+            if real is not None:
+                s["real"][r.model] = {int(v): {"iou": x["iou"], "fscore": x["fscore"],
+                                               "per_category": x["per_category"]}
+                                      for v, x in real["per_view"].items()}
+        depth = r.overrides.get("enc_layers", SMALL_ENC_LAYERS)
+        if r.model in plan.depth_models and r.role in ("main", "depth") and depth in plan.depths:
+            s["depth"].setdefault(r.model, {})[depth] = {k: pv[v_max][k] for k in ("iou", "fscore")}
+    if plan.repeat is not None:
+        m, seed = plan.repeat
+        a, b = evals.get(m), evals.get(f"{m}-seed{seed}")
+        if a is not None and b is not None:
+            common = sorted(set(a["per_view"]) & set(b["per_view"]), key=int)
+            s["noise"] = {"model": m, "seeds": [0, seed],
+                          **{k: {int(v): [a["per_view"][v][k], b["per_view"][v][k]] for v in common}
+                             for k in ("iou", "fscore")}}
+    s["depth"] = {m: dict(sorted(d.items())) for m, d in s["depth"].items()}
+    s["params"] = {m: {"paper": count_params(m, "paper"), "small": count_params(m, "small")}
+                   for m in dict.fromkeys([*plan.models, "evolt", "pix2vox_a", "pix2vox_pp_a"])}
+    return s
+
+
+MIN_TOL, ASSUMED_TOL = 0.005, 0.01
+CLAIMS = {"C1": "EVolT beats VolT at 24 views (IoU and F-Score@1%)",
+          "C2": "EVolT's view divergence D stays above VolT's at every encoder layer after the first",
+          "C3": "the transformers keep improving from 8 to 24 views while Pix2Vox-A flattens",
+          "C4": "EVolT has about 30 % of the parameters of Pix2Vox-A (and Pix2Vox++/A)",
+          "C5": "VolT degrades with encoder depth and EVolT does not"}
+
+
+def tolerance(summary: dict) -> tuple[float, str]:
+    """Run-to-run noise ε: the largest |ΔIoU| between the two seeds at ≥ 8 views (at least 0.005), or
+    0.01, said to be assumed, without a repeat."""
+    n = summary.get("noise")
+    if n and n.get("iou"):
+        d = {int(v): abs(a - b) for v, (a, b) in n["iou"].items()}
+        big = [x for v, x in d.items() if v >= 8] or list(d.values())
+        return max(max(big), MIN_TOL), f"measured (two seeds of {label(n['model'])}, max |ΔIoU| at ≥ 8 views)"
+    return ASSUMED_TOL, "assumed (no seed repeat finished)"
+
+
+def _verdict(claim: str, verdict: str, text: str, numbers: dict) -> dict:
+    return {"claim": claim, "statement": CLAIMS[claim], "verdict": verdict, "text": text, "numbers": numbers}
+
+
+def verdicts(summary: dict) -> list[dict]:
+    """The verdict on each claim C1-C5 from the measured numbers: ``holds``, ``does not hold``, ``partly``,
+    ``not shown (within noise)`` or ``not measured``, with the numbers and a sentence saying why."""
+    iou, fs, eps = summary.get("iou", {}), summary.get("fscore", {}), tolerance(summary)[0]
+    views = sorted(set.intersection(*(set(map(int, v)) for v in iou.values()))) if iou else []
+    hi = max(views) if views else None
+    out = []
+
+    if hi is not None and {"volt", "evolt"} <= set(iou):
+        d, df = iou["evolt"][hi] - iou["volt"][hi], fs["evolt"][hi] - fs["volt"][hi]
+        nums = {"views": hi, "iou_evolt": iou["evolt"][hi], "iou_volt": iou["volt"][hi], "d_iou": d,
+                "d_fscore": df, "noise": eps, "paper_d_iou": 0.738 - 0.714}
+        v = "holds" if d > eps and df > 0 else "does not hold" if d < -eps else "not shown (within noise)"
+        why = "" if v == "holds" else (
+            " DiView changes one projection per block; the paper's margin (+0.024) is of the order of the "
+            "noise of short runs of small models, which may not yet use the extra path (see training steps).")
+        out.append(_verdict("C1", v, f"{hi}-view IoU EVolT {iou['evolt'][hi]:.3f} vs VolT "
+                                     f"{iou['volt'][hi]:.3f} (Δ {d:+.3f}, F Δ {df:+.3f}; noise ±{eps:.3f})."
+                                     f"{why}",
+                            nums))
+    else:
+        out.append(_verdict("C1", "not measured", "VolT or EVolT has no evaluation.", {}))
+
+    dv = summary.get("divergence") or {}
+    if {"volt", "evolt"} <= set(dv) and len(dv["volt"]) > 1:
+        e, b = dv["evolt"][1:], dv["volt"][1:]
+        above = [x > y for x, y in zip(e, b, strict=False)]
+        v = "holds" if all(above) else "does not hold" if not any(above) else "partly"
+        why = "" if v == "holds" else (" Over a short run the attention may stay near uniform in both models "
+                                       "(D near 0), so DiView has little to preserve.")
+        out.append(_verdict("C2", v, f"D above VolT's at {sum(above)} of {len(above)} layers after the first "
+                                     f"(EVolT {', '.join(f'{x:.3g}' for x in dv['evolt'])}; VolT "
+                                     f"{', '.join(f'{x:.3g}' for x in dv['volt'])}).{why}",
+                            {"evolt": dv["evolt"], "volt": dv["volt"], "above": above}))
+    else:
+        out.append(_verdict("C2", "not measured", "No divergence analysis of VolT and EVolT.", {}))
+
+    lo = 8 if 8 in views[:-1] else (min(views) if views else None)
+    if lo is not None and lo < hi and {"volt", "evolt", "pix2vox_a"} <= set(iou):
+        g = {m: iou[m][hi] - iou[m][lo] for m in iou}
+        t = min(g["volt"], g["evolt"])
+        v = ("holds" if t > g["pix2vox_a"] + eps and t > eps else
+             "does not hold" if max(g["volt"], g["evolt"]) <= g["pix2vox_a"] else "not shown (within noise)")
+        why = "" if v == "holds" else (" Training used at most 8 views; a model that has not learned to fuse "
+                                       "many views gains little beyond them.")
+        out.append(_verdict("C3", v, f"IoU gain {lo}→{hi} views: " + ", ".join(
+            f"{label(m)} {x:+.3f}" for m, x in g.items()) + f" (noise ±{eps:.3f}; paper: EVolT +0.040, "
+            f"Pix2Vox-A +0.004).{why}", {"from": lo, "to": hi, "gain": g, "noise": eps}))
+    else:
+        out.append(_verdict("C3", "not measured", "Needs VolT, EVolT and Pix2Vox-A at two view counts.", {}))
+
+    p = summary.get("params", {})
+    if {"evolt", "pix2vox_a", "pix2vox_pp_a"} <= set(p):
+        r = {m: p["evolt"]["paper"] / p[m]["paper"] for m in ("pix2vox_a", "pix2vox_pp_a")}
+        small = p["evolt"]["small"] / p["pix2vox_a"]["small"]
+        v = "holds" if all(0.24 <= x <= 0.36 for x in r.values()) else "does not hold"
+        out.append(_verdict("C4", v, f"paper presets: EVolT / Pix2Vox-A = {r['pix2vox_a']:.1%}, EVolT / "
+                                     f"Pix2Vox++/A = {r['pix2vox_pp_a']:.1%} (paper: 25.4 %, 30.1 %). The "
+                                     f"small presets trained here are not sized by this rule ({small:.0%}).",
+                            {"ratio": r, "ratio_small": small}))
+    else:
+        out.append(_verdict("C4", "not measured", "Parameter counts missing.", {}))
+
+    dep = summary.get("depth", {})
+    if {"volt", "evolt"} <= set(dep) and min(len(dep["volt"]), len(dep["evolt"])) > 1:
+        def drop(m):
+            d = {int(k): x["iou"] for k, x in dep[m].items()}
+            return max(d.values()) - d[max(d)], d
+        (dv_, iv), (de_, ie) = drop("volt"), drop("evolt")
+        v = ("holds" if dv_ > eps and de_ <= eps else "does not hold" if dv_ <= eps or de_ > dv_
+             else "partly")
+        why = "" if v == "holds" else (" With a fixed step budget deeper encoders are also less trained; the "
+                                       "paper's degradation concerns converged models.")
+        out.append(_verdict("C5", v, f"IoU by L: VolT {_fmt_curve(iv)}, EVolT {_fmt_curve(ie)}; drop from "
+                                     f"best to deepest VolT {dv_:.3f}, EVolT {de_:.3f} (noise ±{eps:.3f})."
+                                     f"{why}",
+                            {"volt": iv, "evolt": ie, "drop_volt": dv_, "drop_evolt": de_, "noise": eps}))
+    else:
+        out.append(_verdict("C5", "not measured", "The depth ablation has fewer than two depths.", {}))
+    return out
+
+
+def _fmt_curve(d: dict[int, float]) -> str:
+    return ", ".join(f"L{k} {x:.3f}" for k, x in sorted(d.items()))

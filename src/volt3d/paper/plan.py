@@ -1,0 +1,258 @@
+"""What the reproduction runs and how long it takes: the paper's models and numbers, the recipe every run
+shares (:data:`TRAIN`), the cost table, the plan of runs and its sizing for a budget."""
+
+from __future__ import annotations
+
+import dataclasses
+import time
+from collections.abc import Sequence
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from volt3d.evaluation import EVAL_VIEWS
+
+PAPER_MODELS = ("volt", "volt_plus", "evolt", "pix2vox_a", "pix2vox_pp_a", "r2n2", "attsets")
+DEPTHS = (2, 4, 6, 8)
+SMALL_ENC_LAYERS = 4  # L of the small VolT/EVolT preset (volt3d.models.volt.small): that run is reused
+
+# The recipe offered to every model alike; nothing is tuned for one of them. channels_last is off, as in
+# the run behind the committed results (it changes speed, not the recipe).
+TRAIN = {"batch_size": 16, "lr": 1e-3, "weight_decay": 0.05, "warmup_steps": 50, "schedule": "cosine",
+         "min_lr_ratio": 0.01, "grad_clip": 1.0, "n_views_range": [1, 8], "val_views": 8, "bf16": True,
+         "channels_last": False, "num_workers": 2, "tensorboard": False, "log_every": 10, "epochs": 10**6,
+         "ckpt_every_steps": 100}
+
+# Cost table (docs/paper-results.md, "Sizing"), measured by `volt3d paper --measure-costs` on the 2-core
+# Xeon this was written on: single-thread CPU seconds of one training step of TRAIN (4.5 views on average,
+# decoding included) and of one fp32 inference view. Wall seconds on two idle cores ≈ CPU seconds ×
+# WALL_PER_CPU_S (assumed: 2 threads at 70 % efficiency).
+TRAIN_CPU_S = {"volt": 0.43, "evolt": 0.42, "volt_plus": 0.49, "pix2vox_a": 1.14, "pix2vox_pp_a": 1.51,
+               "r2n2": 0.48, "attsets": 0.49}
+INFER_CPU_S = {"volt": 0.0024, "evolt": 0.0023, "volt_plus": 0.0035, "pix2vox_a": 0.0062,
+               "pix2vox_pp_a": 0.0077, "r2n2": 0.0019, "attsets": 0.0017}
+FSCORE_CPU_S, LOAD_CPU_S, GENERATE_CPU_S, WALL_PER_CPU_S = 0.034, 0.001, 0.25, 0.7
+REPORT_WALL_S = 240.0  # real sample, analysis, qualitative figure, tables
+
+# The paper's numbers: Table "para" (M parameters), Table "24" (per category: IoU then F-Score@1 % of
+# Pix2Vox-A, Pix2Vox++/A, VolT, VolT+, EVolT), Table "multi" (overall per number of views).
+PAPER_PARAMS_M = {"pix2vox_a": 114.24, "pix2vox_pp_a": 96.31, "volt": 28.63, "volt_plus": 96.76,
+                  "evolt": 29.03}
+PAPER_T2_MODELS = ("pix2vox_a", "pix2vox_pp_a", "volt", "volt_plus", "evolt")
+PAPER_T2 = """02691156 .731 .729 .719 .725 .741 .635 .614 .604 .618 .636
+02828884 .679 .686 .678 .682 .707 .525 .522 .513 .525 .548
+02933112 .822 .829 .825 .825 .832 .448 .456 .452 .455 .464
+02958343 .880 .883 .884 .885 .894 .598 .598 .604 .609 .624
+03001627 .620 .647 .645 .641 .681 .318 .341 .339 .340 .373
+03211117 .599 .613 .635 .613 .674 .320 .335 .366 .339 .403
+03636649 .475 .493 .478 .481 .520 .335 .351 .320 .338 .366
+03691459 .751 .762 .762 .753 .772 .309 .326 .327 .317 .339
+04090263 .676 .686 .663 .693 .711 .615 .624 .597 .634 .653
+04256520 .764 .782 .781 .776 .800 .427 .454 .449 .448 .478
+04379243 .644 .666 .649 .658 .675 .398 .419 .407 .418 .431
+04401088 .837 .849 .857 .850 .867 .659 .666 .678 .675 .687
+04530566 .655 .668 .670 .670 .693 .441 .460 .456 .470 .494
+overall .706 .720 .714 .716 .738 .462 .473 .468 .475 .497"""
+PAPER_T3_VIEWS = (24, 23, 22, 21, 20, 18, 16, 14, 12, 8, 6, 4)
+PAPER_T3 = """fscore r2n2 - - - - .383 - .382 - .382 .383 - .378
+fscore attsets - - - - .448 - .447 - .445 .444 - .430
+fscore pix2vox_a .462 .462 .462 .462 .462 .461 .461 .461 .460 .458 .456 .452
+fscore pix2vox_pp_a .473 - - - .462 - .461 - .460 .459 - .457
+fscore volt .468 .467 .467 .465 .464 .461 .459 .456 .450 .430 .410 .356
+fscore volt_plus .475 .475 .474 .474 .474 .473 .472 .471 .469 .464 .460 .451
+fscore evolt .497 .496 .495 .494 .492 .489 .486 .481 .475 .448 .423 .358
+iou r2n2 - - - - .636 - .636 - .636 .635 - .625
+iou attsets .694 - - - .693 - .692 - .688 .685 - .675
+iou pix2vox_a .706 .706 .706 .706 .706 .705 .705 .705 .704 .702 .700 .697
+iou pix2vox_pp_a .720 - - - .719 - .718 - .717 .715 - .708
+iou volt .714 .713 .712 .711 .711 .708 .706 .703 .699 .681 .662 .605
+iou volt_plus .716 .716 .716 .715 .715 .714 .714 .713 .711 .707 .704 .695
+iou evolt .738 .738 .737 .735 .735 .732 .729 .726 .720 .698 .675 .609"""
+
+
+def paper_table2() -> dict[str, dict[str, tuple[float, float]]]:
+    """``{taxonomy_id | "overall": {model: (IoU, F-Score)}}`` of the paper's Table 2 (24 views)."""
+    out = {}
+    for line in PAPER_T2.splitlines():
+        key, *vals = line.split()
+        k = len(PAPER_T2_MODELS)
+        out[key] = {m: (float(vals[i]), float(vals[i + k])) for i, m in enumerate(PAPER_T2_MODELS)}
+    return out
+
+
+def paper_table3() -> dict[str, dict[str, dict[int, float]]]:
+    """``{"iou" | "fscore": {model: {views: value}}}`` of the paper's Table 3 ("-" entries left out)."""
+    out: dict[str, dict[str, dict[int, float]]] = {"iou": {}, "fscore": {}}
+    for line in PAPER_T3.splitlines():
+        metric, model, *vals = line.split()
+        out[metric][model] = {v: float(x) for v, x in zip(PAPER_T3_VIEWS, vals, strict=True) if x != "-"}
+    return out
+
+
+def label(model: str) -> str:
+    from volt3d.report import display_name
+
+    return display_name({"name": model})
+
+
+@dataclass(frozen=True)
+class RunSpec:
+    """One training run of the plan and the view counts it is evaluated at."""
+
+    name: str
+    model: str
+    overrides: dict[str, Any] = field(default_factory=dict)
+    seed: int = 0
+    views: tuple[int, ...] = EVAL_VIEWS
+    role: str = "main"  # main | depth | repeat
+
+
+@dataclass(frozen=True)
+class PaperPlan:
+    """Everything the reproduction reads; :func:`paper_plan` sizes it for a budget, :func:`quick_plan`
+    is the tiny plan of the tests. ``time_cap``: a run stops after this multiple of its planned time (the
+    engine's time budget; at the planned pace it only touches the LR schedule where the cosine is flat,
+    before step ~140, by less than 2 %)."""
+
+    out: str = "runs/paper"
+    results: str = "results/paper"
+    doc: str | None = "docs/paper-results.md"
+    real_root: str | None = None
+    per_category: int = 80
+    categories: tuple[str, ...] | None = None
+    data_seed: int = 0
+    models: tuple[str, ...] = PAPER_MODELS
+    views: tuple[int, ...] = EVAL_VIEWS
+    depth_models: tuple[str, ...] = ("volt", "evolt")
+    depths: tuple[int, ...] = DEPTHS
+    repeat: tuple[str, int] | None = ("evolt", 1)
+    steps: int = 1000  # = paper_plan(120).steps (tested); the budget sets it in paper_plan
+    train: dict[str, Any] = field(default_factory=lambda: dict(TRAIN))
+    budget_minutes: float = 120.0
+    time_cap: float | None = 1.5
+    analysis_objects: int = 100
+    qualitative_views: tuple[int, ...] = (12, 18, 24)
+    eval_batch: int = 8
+    fscore_workers: int = 2
+    workers: int = 2
+    progress: bool = True
+
+    @property
+    def data(self) -> Path:
+        return Path(self.out) / "data"
+
+    def run_dir(self, name: str) -> Path:
+        return Path(self.out) / name
+
+
+def plan_runs(plan: PaperPlan) -> list[RunSpec]:
+    """The runs in order: the systems, the depth ablation (the small preset's L reuses the main run;
+    24-view evaluation only), the seed repeat."""
+    runs = [RunSpec(m, m, views=plan.views) for m in plan.models]
+    for m in plan.depth_models:
+        for depth in plan.depths:
+            if depth != SMALL_ENC_LAYERS or m not in plan.models:
+                runs.append(RunSpec(f"{m}-L{depth}", m, {"enc_layers": depth}, views=(max(plan.views),),
+                                    role="depth"))
+    if plan.repeat is not None:
+        m, seed = plan.repeat
+        runs.append(RunSpec(f"{m}-seed{seed}", m, seed=seed, views=plan.views, role="repeat"))
+    return runs
+
+
+def split_sizes(per_category: int, n_categories: int = 13) -> dict[str, int]:
+    """Objects per split under the generator's 70/10/20 rounding (``split_ids``)."""
+    test = max(round(0.2 * per_category), 1 if per_category >= 2 else 0)
+    val = max(round(0.1 * per_category), 1 if per_category >= 3 else 0)
+    return {"train": n_categories * (per_category - test - val), "val": n_categories * val,
+            "test": n_categories * test}
+
+
+def estimate(plan: PaperPlan, steps: int | None = None) -> dict[str, float]:
+    """Estimated wall seconds of each stage on two idle cores, from the cost table:
+    ``data``, ``train NAME`` and ``eval NAME`` per run, ``report``."""
+    steps = plan.steps if steps is None else steps
+    n = split_sizes(plan.per_category, len(plan.categories or range(13)))
+    out = {"data": GENERATE_CPU_S * sum(n.values()) * WALL_PER_CPU_S}
+    for run in plan_runs(plan):
+        inf = INFER_CPU_S.get(run.model, 0.005) + LOAD_CPU_S
+        out[f"train {run.name}"] = steps * TRAIN_CPU_S.get(run.model, 1.0) * WALL_PER_CPU_S
+        test = n["test"] * (sum(run.views) * inf + len(run.views) * FSCORE_CPU_S)
+        out[f"eval {run.name}"] = (test + n["val"] * max(run.views) * inf) * WALL_PER_CPU_S
+    out["report"] = REPORT_WALL_S
+    return out
+
+
+def steps_for_budget(plan: PaperPlan) -> int:
+    """The most steps per run (a multiple of 50, at least 50) whose estimate fits ``budget_minutes``."""
+    fixed = sum(estimate(plan, steps=0).values())
+    per_step = sum(estimate(plan, steps=1).values()) - fixed
+    return max(50, int((plan.budget_minutes * 60 - fixed) / per_step) // 50 * 50)
+
+
+def paper_plan(budget_minutes: float = 120.0, per_category: int = 80, steps: int | None = None,
+               **fields) -> PaperPlan:
+    """The reproduction sized for ``budget_minutes`` on two cores (steps from :func:`steps_for_budget`
+    unless given)."""
+    plan = PaperPlan(budget_minutes=budget_minutes, per_category=per_category, **fields)
+    return dataclasses.replace(plan, steps=steps or steps_for_budget(plan))
+
+
+def quick_plan(**fields) -> PaperPlan:
+    """A plan that runs in seconds: 2 categories × 5 objects, EVolT and VolT, 3 steps, 2 view counts."""
+    train = {**TRAIN, "batch_size": 2, "warmup_steps": 1, "n_views_range": [1, 2], "val_views": 2,
+             "num_workers": 0, "ckpt_every_steps": None, "log_every": 1}
+    base = dict(per_category=5, categories=("03001627", "04379243"), models=("evolt", "volt"), views=(1, 3),
+                depths=(SMALL_ENC_LAYERS,), repeat=None, steps=3, train=train, time_cap=None,
+                analysis_objects=4, qualitative_views=(1, 3), eval_batch=2, fscore_workers=1, workers=1,
+                progress=False, budget_minutes=1.0)
+    return PaperPlan(**{**base, **fields})
+
+
+def measure_costs(models: Sequence[str] = PAPER_MODELS, views: tuple[int, int] = (4, 8),
+                  repeats: int = 3) -> dict[str, dict[str, float]]:
+    """Measure the cost table: per model, CPU seconds (``time.process_time``, so other jobs' load does not
+    count; the caller chooses the thread count, ``volt3d paper --measure-costs`` uses one) of a bf16
+    training step of batch ``TRAIN["batch_size"]`` at ``views``, interpolated to the mean training view
+    count, plus decoding (``LOAD_CPU_S`` a view); and of fp32 inference per view (batch 4 × 24 views).
+    Synthetic inputs; the median of ``repeats`` after one warm-up."""
+    return {name: _model_costs(name, views, repeats) for name in models}
+
+
+def _model_costs(name: str, views: tuple[int, int], repeats: int) -> dict[str, float]:
+    import torch
+    import torch.nn.functional as F
+
+    from volt3d.models import create_model
+
+    def cpu(fn, *args) -> float:
+        fn(*args)
+        times = []
+        for _ in range(repeats):
+            t = time.process_time()
+            fn(*args)
+            times.append(time.process_time() - t)
+        return float(np.median(times))
+
+    torch.manual_seed(0)
+    b, mean_m = TRAIN["batch_size"], sum(TRAIN["n_views_range"]) / 2
+    model = create_model(name, "small").train()
+    opt = torch.optim.AdamW(model.parameters(), lr=1e-4)
+    y = (torch.rand(b, 32, 32, 32) < 0.05).float()
+    side = model.input_size
+
+    def step(x):
+        with torch.autocast("cpu", dtype=torch.bfloat16):
+            loss = F.binary_cross_entropy_with_logits(model(x).float(), y)
+        opt.zero_grad(set_to_none=True)
+        loss.backward()
+        opt.step()
+
+    c = [cpu(step, torch.randn(b, m, 3, side, side)) for m in views]
+    train = c[0] + (c[1] - c[0]) * (mean_m - views[0]) / (views[1] - views[0]) + LOAD_CPU_S * b * mean_m
+    model.eval()
+    with torch.inference_mode():
+        infer = cpu(model, torch.randn(4, 24, 3, side, side)) / 96
+    return {"train_cpu_s": train, "infer_cpu_s": infer}

@@ -1,0 +1,211 @@
+"""Executing a plan: the dataset and its checksum, training and evaluating each run (resumable), the
+progress line, and the report stage that writes the results and the document."""
+
+from __future__ import annotations
+
+import dataclasses
+import hashlib
+import json
+import math
+import time
+import warnings
+from collections.abc import Sequence
+from pathlib import Path
+from typing import Any
+
+from volt3d.checkpoint import atomic_write_json
+from volt3d.paper.claims import _read, summarize, tolerance, verdicts
+from volt3d.paper.plan import PaperPlan, RunSpec, estimate, plan_runs, split_sizes
+from volt3d.paper.results import _md, compare_previous, document, environment, figures, tables
+
+
+def dataset_checksum(root: str | Path) -> str:
+    """sha256 over the sorted relative paths and the bytes of every (non-hidden) file under ``root``."""
+    root, h = Path(root), hashlib.sha256()
+    for p in sorted(q for q in root.rglob("*") if q.is_file() and not q.name.startswith(".")):
+        h.update(p.relative_to(root).as_posix().encode() + b"\0" + p.read_bytes())
+    return h.hexdigest()
+
+
+def prepare_data(plan: PaperPlan) -> dict[str, Any]:
+    """Generate (or complete) the dataset and describe it: preset, root, sizes, sha256."""
+    from volt3d.data.procedural.generate import generate_dataset
+
+    generate_dataset(plan.data, per_category=plan.per_category, seed=plan.data_seed, workers=plan.workers,
+                     categories=list(plan.categories) if plan.categories else None, progress=plan.progress)
+    split = json.loads((plan.data / "ShapeNet.json").read_text())
+    sizes = {s: sum(len(e[s]) for e in split) for s in ("train", "val", "test")}
+    return {"preset": f"procedural-{len(split)}", "root": str(plan.data), "per_category": plan.per_category,
+            "seed": plan.data_seed, "split": sizes, "sha256": dataset_checksum(plan.data)}
+
+
+def run_config(plan: PaperPlan, run: RunSpec, cap_minutes: float | None = None):
+    """The TrainConfig of one run: the shared recipe, the run's model, overrides and seed."""
+    from volt3d.config import load_train_config
+
+    n_train = split_sizes(plan.per_category, len(plan.categories or range(13)))["train"]
+    epochs = math.ceil(plan.steps / max(1, n_train // plan.train["batch_size"]))
+    return load_train_config(None, None, {
+        **plan.train, "model": run.model, "preset": "small", "model_overrides": dict(run.overrides),
+        "data_root": str(plan.data), "out_dir": str(plan.run_dir(run.name)), "max_steps": plan.steps,
+        "seed": run.seed, "time_budget_minutes": cap_minutes, "progress": plan.progress,
+        "val_every": max(1, epochs // 4)})  # about four validations, and one after the last step
+
+
+def train_run(plan: PaperPlan, run: RunSpec, cap_minutes: float | None = None) -> dict:
+    """Train or resume one run; ``RUN/paper-train.json`` marks it finished (steps, why it stopped)."""
+    from volt3d.engine import train
+    from volt3d.report import read_metrics
+
+    d = plan.run_dir(run.name)
+    marker = d / "paper-train.json"
+    if marker.is_file():
+        done = json.loads(marker.read_text())
+        if done.get("steps_planned") != plan.steps:
+            raise ValueError(f"{marker}: run {run.name!r} was trained for {done.get('steps_planned')} steps "
+                             f"but this plan asks {plan.steps}; choose another --out or delete {d}")
+        return done
+    t0 = time.perf_counter()
+    train(run_config(plan, run, cap_minutes), resume=True,
+          command=f"volt3d paper --out {plan.out} --only {run.name}")
+    stops = [r for r in read_metrics(d / "metrics.jsonl") if "stopped" in r]
+    last = stops[-1] if stops else {}
+    info = {"steps_planned": plan.steps, "steps": last.get("step"), "stopped": last.get("stopped"),
+            "train_s": last.get("elapsed_s"), "session_wall_s": time.perf_counter() - t0,
+            "time_cap_minutes": cap_minutes}
+    atomic_write_json(marker, info)
+    return info
+
+
+def evaluate_run(plan: PaperPlan, run: RunSpec, root: str | Path | None = None,
+                 sub: str = "eval") -> dict | None:
+    """The protocol on the test split of ``root`` (default: the plan's data) into ``RUN/sub``; skipped when
+    its results.json exists. On the real sample (no val there) the threshold chosen on procedural val
+    is used."""
+    from volt3d.evaluation import evaluate
+
+    d = plan.run_dir(run.name)
+    path = d / sub / "results.json"
+    if path.is_file():
+        return json.loads(path.read_text())
+    if not (d / "checkpoints" / "best").is_dir():
+        return None
+    real = root is not None
+    with warnings.catch_warnings():
+        if real:
+            warnings.simplefilter("ignore", RuntimeWarning)  # "no val objects": expected there
+        return evaluate(d / "checkpoints" / "best", root or plan.data, out=d / sub,
+                        views=sorted({1, 8, max(plan.views)} & set(plan.views)) if real else run.views,
+                        batch_size=plan.eval_batch, num_workers=0 if real else plan.train["num_workers"],
+                        fscore_workers=1 if real else plan.fscore_workers,
+                        progress=plan.progress and not real)
+
+
+class Progress:
+    """Prints the stage (run k of n), the time so far and the ETA: the cost-table estimate of what is
+    left, scaled by the pace measured on the stages done in this session."""
+
+    def __init__(self, plan: PaperPlan, estimates: dict[str, float], n_runs: int):
+        self.plan, self.left, self.n_runs = plan, dict(estimates), n_runs
+        self.start, self.est_done, self.act_done = time.perf_counter(), 0.0, 0.0
+
+    def eta_s(self) -> float:
+        pace = self.act_done / self.est_done if self.est_done > 0 else 1.0
+        return sum(self.left.values()) * pace
+
+    def begin(self, stage: str, k: int | None = None, note: str = "") -> float:
+        if self.plan.progress:
+            run = f"run {k}/{self.n_runs}: " if k else ""
+            so_far = (time.perf_counter() - self.start) / 60
+            print(f"[volt3d paper] {run}{stage}{note} | {so_far:.1f} min so far | "
+                  f"ETA {self.eta_s() / 60:.1f} min (budget {self.plan.budget_minutes:g} min)", flush=True)
+        return time.perf_counter()
+
+    def end(self, stage: str, t0: float, skipped: bool = False) -> float:
+        dt, est = time.perf_counter() - t0, self.left.pop(stage, 0.0)
+        if not skipped:
+            self.est_done, self.act_done = self.est_done + est, self.act_done + dt
+        return dt
+
+
+def run_plan(plan: PaperPlan, only: Sequence[str] | None = None, command: str = "volt3d paper") -> dict:
+    """Execute ``plan`` (finished stages are skipped, an interrupted run resumes), then write the results
+    and the document. ``only``: the runs to execute now; finished others still enter the tables.
+    Returns the summary written to ``RESULTS/paper.json``."""
+    runs = plan_runs(plan)
+    unknown = sorted(set(only or ()) - {r.name for r in runs})
+    if unknown:
+        raise ValueError(f"--only: unknown runs {unknown}; this plan has {', '.join(r.name for r in runs)}")
+    todo = [r for r in runs if not only or r.name in only]
+    est = estimate(plan)
+    progress = Progress(plan, {k: v for k, v in est.items() if " " not in k or k.split(" ", 1)[1]
+                               in {r.name for r in todo}}, len(todo))
+    state_path = Path(plan.out) / "paper-state.json"
+    state = json.loads(state_path.read_text()) if state_path.is_file() else {"stages": {}}
+
+    def stage(name: str, fn, k: int | None = None, done: bool = False):
+        t0 = progress.begin(name, k, " (finished: skipped)" if done else "")
+        value = fn()
+        dt = progress.end(name, t0, skipped=done)
+        if not done:
+            state["stages"][name] = state["stages"].get(name, 0.0) + dt
+            atomic_write_json(state_path, state)
+        return value
+
+    Path(plan.out).mkdir(parents=True, exist_ok=True)
+    data = stage("data", lambda: prepare_data(plan))
+    for k, run in enumerate(todo, 1):
+        d = plan.run_dir(run.name)
+        cap = est[f"train {run.name}"] / 60 * plan.time_cap if plan.time_cap else None
+        stage(f"train {run.name}", lambda run=run, cap=cap: train_run(plan, run, cap), k,
+              done=(d / "paper-train.json").is_file())
+        stage(f"eval {run.name}", lambda run=run: evaluate_run(plan, run), k,
+              done=(d / "eval" / "results.json").is_file())
+    summary = stage("report", lambda: write_results(plan, runs, data, command=command, stages=state["stages"],
+                                                    started=time.perf_counter()))
+    if plan.progress:
+        doc = f", document {plan.doc}" if plan.doc else ""
+        print(f"[volt3d paper] finished; {sum(state['stages'].values()) / 60:.1f} min of work in all "
+              f"sessions; results in {plan.results}{doc}", flush=True)
+    return summary
+
+
+def write_results(plan: PaperPlan, runs: Sequence[RunSpec], data: dict, *, command: str = "volt3d paper",
+                  stages: dict[str, float] | None = None, started: float | None = None) -> dict:
+    """Real-sample scores, the summary, figures, claims, ``RESULTS/{paper.json, tables.md, claims.md}``
+    and the document; returns the summary (with ``claims``)."""
+    res = Path(plan.results)
+    res.mkdir(parents=True, exist_ok=True)
+    real_note = None
+    if plan.real_root and (Path(plan.real_root) / "ShapeNet.json").is_file():
+        for r in runs:
+            if r.role == "main":
+                evaluate_run(plan, r, root=plan.real_root, sub="real")
+    else:
+        real_note = f"real R2N2 sample not found at {plan.real_root}: sim-to-real skipped"
+    s = summarize(plan, runs)
+    evals = {r.model: _read(plan.run_dir(r.name) / "eval" / "results.json") for r in runs if r.role == "main"}
+    evals = {m: ev for m, ev in evals.items() if ev is not None}
+    s["figures"] = figures(plan, s, evals)
+    s["claims"] = verdicts(s)
+    s["noise_tolerance"] = dict(zip(("value", "source"), tolerance(s), strict=True))
+    stages = dict(stages or {})
+    est = estimate(plan)
+    if started is not None:
+        stages["report"] = stages.get("report", 0.0) + time.perf_counter() - started
+    s["timing"] = {"measured_wall_s": sum(stages.values()), "stages_s": stages, "estimate_s": est,
+                   "estimate_total_s": sum(est.values())}
+    s["dataset"], s["environment"] = data, environment(command)
+    s["notes"] = [real_note] if real_note else []
+    s["notes"] += compare_previous(s, _read(res / "paper.json"))
+    s["plan"] = {k: v for k, v in dataclasses.asdict(plan).items() if k != "progress"}
+    t = tables(plan, s, evals)
+    claims_md = _md(["claim", "statement", "verdict", "numbers"],
+                    [[c["claim"], c["statement"], f"**{c['verdict']}**", c["text"]] for c in s["claims"]])
+    (res / "claims.md").write_text(claims_md + "\n")
+    (res / "tables.md").write_text("\n\n".join(f"## {k}\n\n{v}" for k, v in t.items()) + "\n")
+    atomic_write_json(res / "paper.json", s)
+    if plan.doc:
+        Path(plan.doc).parent.mkdir(parents=True, exist_ok=True)
+        Path(plan.doc).write_text(document(plan, s, t, claims_md))
+    return s
