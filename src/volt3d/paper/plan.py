@@ -18,10 +18,13 @@ PAPER_MODELS = ("volt", "volt_plus", "evolt", "pix2vox_a", "pix2vox_pp_a", "r2n2
 DEPTHS = (2, 4, 6, 8)
 SMALL_ENC_LAYERS = 4  # L of the small VolT/EVolT preset (volt3d.models.volt.small): that run is reused
 
-# The recipe offered to every model alike; nothing is tuned for one of them. channels_last is off, as in
-# the run behind the committed results (it changes speed, not the recipe).
+# The recipe offered to every model alike; nothing is tuned for one of them. The loss and the augmentation
+# are the demo's (volt3d.cli.engine.DEMO_TRAIN): with BCE alone and the horizontal flip (images mirrored,
+# voxels not), a first VolT run sat at the mean shape (val IoU 0.186 from step 225 to step 1000).
+# channels_last is off, as in the run behind the committed results (it changes speed, not the recipe).
 TRAIN = {"batch_size": 16, "lr": 1e-3, "weight_decay": 0.05, "warmup_steps": 50, "schedule": "cosine",
          "min_lr_ratio": 0.01, "grad_clip": 1.0, "n_views_range": [1, 8], "val_views": 8, "bf16": True,
+         "loss": "bce+dice", "preprocess": {"horizontal_flip": False},
          "channels_last": False, "num_workers": 2, "tensorboard": False, "log_every": 10, "epochs": 10**6,
          "ckpt_every_steps": 100}
 

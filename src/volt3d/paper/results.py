@@ -300,7 +300,8 @@ Run-to-run noise ε = {eps:.3f} IoU, {eps_src}. "Not shown" means that the diffe
 - Every run: the small preset and the same recipe (`volt3d.paper.TRAIN`), **{plan.steps} optimiser steps**:
   batch {tr['batch_size']}, training views drawn uniformly from {tr['n_views_range']} per step, AdamW lr
   {tr['lr']} (β 0.9 / 0.999, weight decay {tr['weight_decay']}), {tr['warmup_steps']} warm-up steps then
-  cosine, gradient clip {tr['grad_clip']}, bf16 autocast; best checkpoint by val IoU at {tr['val_views']}
+  cosine, gradient clip {tr['grad_clip']}, loss {tr['loss']}, horizontal flip
+  {'on' if (tr.get('preprocess') or {}).get('horizontal_flip', True) else 'off'}, bf16 autocast; best checkpoint by val IoU at {tr['val_views']}
   views. The budget is the same number of steps, not of minutes: every model sees the same data and a
   rerun trains the same runs on any machine. Time cap per run: {cap} ("stopped by" `time_budget` below
   would mean a run ended early).
