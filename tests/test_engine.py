@@ -131,8 +131,10 @@ def test_nonfinite_steps_are_skipped_then_abort(data, tmp_path, monkeypatch):
             engine.train(config(data, tmp_path / "abort", max_steps=10, max_nonfinite=3))
 
 
-def test_overfits_four_objects(tmp_path):
-    """A tiny EVolT memorises 4 objects: test IoU > 0.9 by the evaluation protocol (test = train here)."""
+@pytest.mark.parametrize("model", ["evolt", "volt"])
+def test_overfits_four_objects(tmp_path, model):
+    """A tiny EVolT, and a tiny VolT (one block: the plain view attention learns), memorise 4 objects:
+    test IoU > 0.9 by the evaluation protocol (test = train here)."""
     root = toy_root(tmp_path / "four", {"train": 4}, views=4)
     entries = json.loads((root / "ShapeNet.json").read_text())
     for e in entries:
@@ -140,8 +142,9 @@ def test_overfits_four_objects(tmp_path):
     (root / "ShapeNet.json").write_text(json.dumps(entries))
     plain = {"train_background": None, "brightness": 0, "contrast": 0, "saturation": 0, "lighting_std": 0,
              "horizontal_flip": False, "channel_permutation": False}
-    run = engine.train(config(root, tmp_path / "run", max_steps=300, epochs=10**6, batch_size=4, lr=1e-2,
-                              warmup_steps=5, val_views=4, val_every=150, log_every=25, preprocess=plain))
+    run = engine.train(config(root, tmp_path / "run", model=model, max_steps=300, epochs=10**6, batch_size=4,
+                              lr=1e-2, warmup_steps=5, val_views=4, val_every=150, log_every=25,
+                              preprocess=plain))
     results = evaluation.evaluate(run, root, views=[1, 4], num_workers=0, fscore_workers=1, progress=False)
     assert results["per_view"]["4"]["iou"] > 0.9
     assert results["per_view"]["1"]["iou"] > 0.9 and results["per_view"]["4"]["fscore"] > 0.6
