@@ -54,7 +54,8 @@ def memorise(root: Path, out: Path, model: str, layers: int, steps: int, seed: i
     t = time.perf_counter()
     run = train(cfg)
     r = evaluate(run, root, views=[4], num_workers=0, fscore_workers=1, progress=False)["per_view"]["4"]
-    return {"model": model, "layers": layers, "seed": seed, "iou": r["iou"], "seconds": time.perf_counter() - t}
+    return {"model": model, "layers": layers, "seed": seed, "iou": r["iou"],
+            "seconds": time.perf_counter() - t}
 
 
 def main() -> None:
@@ -84,9 +85,9 @@ def main() -> None:
         cell = {m: " / ".join(f"{r['iou']:.3f}" for r in rows if r["model"] == m and r["layers"] == layers)
                 for m in ("volt", "evolt")}
         table.append(f"| {layers} | {cell['volt']} | {cell['evolt']} |")
-    md = (f"## Memorising {args.objects} procedural objects by encoder depth\n\n`{result['command']}`, one thread, "
-          f"load average {result['load_average'][0]:.1f}. Tiny presets (d = 32), {args.steps} steps, batch 4, "
-          "4 views, lr 1e-2; 4-view IoU on the training objects themselves.\n\n" + "\n".join(table) + "\n")
+    md = (f"## Memorising {args.objects} procedural objects by encoder depth\n\n`{result['command']}`, "
+          f"one thread, load average {result['load_average'][0]:.1f}. Tiny presets (d = 32), "
+          f"{args.steps} steps, batch 4, 4 views, lr 1e-2; 4-view IoU on the training objects themselves.\n\n" + "\n".join(table) + "\n")
     (HERE / "memorise_by_depth.md").write_text(md)
     print(md)
 
