@@ -87,7 +87,8 @@ def main() -> None:
         table.append(f"| {layers} | {cell['volt']} | {cell['evolt']} |")
     md = (f"## Memorising {args.objects} procedural objects by encoder depth\n\n`{result['command']}`, "
           f"one thread, load average {result['load_average'][0]:.1f}. Tiny presets (d = 32), "
-          f"{args.steps} steps, batch 4, 4 views, lr 1e-2; 4-view IoU on the training objects themselves.\n\n" + "\n".join(table) + "\n")
+          f"{args.steps} steps, batch 4, 4 views, lr 1e-2; 4-view IoU on the training objects themselves.\n\n"
+          + "\n".join(table) + "\n")
     (HERE / "memorise_by_depth.md").write_text(md)
     print(md)
 
