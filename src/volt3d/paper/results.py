@@ -273,6 +273,7 @@ def document(plan: PaperPlan, s: dict, t: dict[str, str], claims_md: str) -> str
                  f"{est.get(f'train {r.name}', 0) / 60:.1f}", f"{est.get(f'eval {r.name}', 0) / 60:.1f}"]
                 for r in plan_runs(plan)])
     cap = f"{plan.time_cap}× its planned time" if plan.time_cap else "no limit"
+    flip = "on" if (tr.get("preprocess") or {}).get("horizontal_flip", True) else "off"
     load = ", ".join(f"{x:.1f}" for x in env["load_average"] or [])
     modified = " (working tree modified)" if env["tree_modified"] else ""
     figs = "\n\n".join(f"![{f[:-4]}]({rel}/{f})" for f in s["figures"])
@@ -300,9 +301,9 @@ Run-to-run noise ε = {eps:.3f} IoU, {eps_src}. "Not shown" means that the diffe
 - Every run: the small preset and the same recipe (`volt3d.paper.TRAIN`), **{plan.steps} optimiser steps**:
   batch {tr['batch_size']}, training views drawn uniformly from {tr['n_views_range']} per step, AdamW lr
   {tr['lr']} (β 0.9 / 0.999, weight decay {tr['weight_decay']}), {tr['warmup_steps']} warm-up steps then
-  cosine, gradient clip {tr['grad_clip']}, loss {tr['loss']}, horizontal flip
-  {'on' if (tr.get('preprocess') or {}).get('horizontal_flip', True) else 'off'}, bf16 autocast; best checkpoint by val IoU at {tr['val_views']}
-  views. The budget is the same number of steps, not of minutes: every model sees the same data and a
+  cosine, gradient clip {tr['grad_clip']}, loss {tr['loss']}, horizontal flip {flip}, bf16 autocast; best
+  checkpoint by val IoU at {tr['val_views']} views.
+  The budget is the same number of steps, not of minutes: every model sees the same data and a
   rerun trains the same runs on any machine. Time cap per run: {cap} ("stopped by" `time_budget` below
   would mean a run ended early).
 - Evaluation: threshold chosen on val at {v_max} views among 0.2 / 0.3 / 0.4 / 0.5 and applied to test
