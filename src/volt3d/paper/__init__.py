@@ -13,7 +13,8 @@ The budget is the same for every run: the same number of optimiser steps with th
 (:data:`TRAIN`: batch 16, 1..8 training views drawn per step, AdamW lr 1e-3, warm-up then cosine,
 BCE + Dice loss, no horizontal flip, bf16). The number of steps follows from ``budget_minutes``
 through the cost table :data:`TRAIN_CPU_S`, so one budget gives the same runs on any machine. A time
-cap per run (1.5× its planned time) stops a run on a machine much slower than planned; the results then say so.
+cap per run (1.5× its planned time) stops a run on a machine much slower than planned; the
+results then say so.
 
 :mod:`~volt3d.paper.plan` holds the plan, the recipe and the cost table; :mod:`~volt3d.paper.runner` executes
 it; :mod:`~volt3d.paper.claims` turns the measured numbers into verdicts; :mod:`~volt3d.paper.results` writes
