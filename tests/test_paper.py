@@ -6,6 +6,7 @@ from __future__ import annotations
 import json
 from pathlib import Path
 
+import numpy as np
 import pytest
 
 from volt3d import paper
@@ -118,6 +119,40 @@ def test_verdicts_fail_on_numbers_that_contradict_them():
     within = {c["claim"]: c["verdict"] for c in paper.verdicts(_numbers(evolt24=0.665))}
     assert within["C1"] == "not shown (within noise)"  # Δ 0.005 < the measured noise 0.008
     assert paper.verdicts({})[0]["verdict"] == "not measured"
+
+
+def test_c1_says_when_volt_sits_at_the_category_prior():
+    s = _numbers(evolt24=0.40, volt24=0.19)
+    assert "category mean shape" not in paper.verdicts(s)[0]["text"]
+    s["priors"] = {"category": {"iou": 0.185}}
+    c1 = paper.verdicts(s)[0]
+    assert c1["verdict"] == "holds" and "at or below the category mean shape (0.185" in c1["text"]
+
+
+def test_priors_on_a_dataset_with_one_shape_per_category(tmp_path):
+    """Category A is always a 16³ corner cube, category B always a full 32³ grid: the category prior is
+    exact (IoU 1); the global prior predicts one grid for both, so at its best threshold (val) it is
+    either the cube (IoU 1 on A, 1/8 on B) or the full grid (1/8 on A, 1 on B): mean 0.5625 either way."""
+    from volt3d.data.binvox import write_binvox
+    from volt3d.data.r2n2 import voxel_path
+    from volt3d.paper.priors import prior_baselines
+
+    cube = np.zeros((32, 32, 32), bool)
+    cube[:16, :16, :16] = True
+    shapes = {"00000001": cube, "00000002": np.ones((32, 32, 32), bool)}
+    split = []
+    for tax, grid in shapes.items():
+        e = {"taxonomy_id": tax, "taxonomy_name": f"c{tax[-1]}", "train": [], "val": [], "test": []}
+        for k, part in enumerate(["train"] * 3 + ["val", "test"]):
+            e[part].append(f"m{k}")
+            path = voxel_path(tmp_path, tax, f"m{k}")
+            path.parent.mkdir(parents=True, exist_ok=True)
+            write_binvox(path, grid)
+        split.append(e)
+    (tmp_path / "ShapeNet.json").write_text(json.dumps(split))
+    p = prior_baselines(tmp_path)
+    assert p["category"]["iou"] == 1.0 and p["category"]["per_category"] == {"00000001": 1.0, "00000002": 1.0}
+    assert p["global"]["iou"] == pytest.approx((1 + 1 / 8) / 2)
 
 
 def test_budget_sets_the_same_steps_for_every_run_within_the_budget(tmp_path):

@@ -9,6 +9,7 @@ from pathlib import Path
 from typing import Any
 
 from volt3d.paper.plan import SMALL_ENC_LAYERS, PaperPlan, RunSpec, label
+from volt3d.paper.priors import prior_baselines
 
 
 def _read(path: Path) -> dict | None:
@@ -28,7 +29,7 @@ def count_params(model: str, preset: str, **overrides) -> int:
 def summarize(plan: PaperPlan, runs: Sequence[RunSpec]) -> dict[str, Any]:
     """The measured numbers of every finished run: ``iou``/``fscore`` {model: {views: x}}, ``per_category``
     (largest view count), ``depth`` {model: {L: {iou, fscore}}}, ``noise`` (seed repeat), ``real``,
-    ``params``, ``training``; the analysis adds ``divergence``."""
+    ``params``, ``training``, ``priors`` (:mod:`volt3d.paper.priors`); the analysis adds ``divergence``."""
     evals = {r.name: _read(plan.run_dir(r.name) / "eval" / "results.json") for r in runs}
     s: dict[str, Any] = {"iou": {}, "fscore": {}, "per_category": {}, "depth": {}, "real": {}, "training": {},
                          "thresholds": {}, "noise": None, "views": list(plan.views)}
@@ -63,6 +64,7 @@ def summarize(plan: PaperPlan, runs: Sequence[RunSpec]) -> dict[str, Any]:
     s["depth"] = {m: dict(sorted(d.items())) for m, d in s["depth"].items()}
     s["params"] = {m: {"paper": count_params(m, "paper"), "small": count_params(m, "small")}
                    for m in dict.fromkeys([*plan.models, "evolt", "pix2vox_a", "pix2vox_pp_a"])}
+    s["priors"] = prior_baselines(plan.data) if (Path(plan.data) / "ShapeNet.json").is_file() else {}
     return s
 
 
@@ -105,6 +107,12 @@ def verdicts(summary: dict) -> list[dict]:
         why = "" if v == "holds" else (
             " DiView changes one projection per block; the paper's margin (+0.024) is of the order of the "
             "noise of short runs of small models, which may not yet use the extra path (see training steps).")
+        prior = (summary.get("priors") or {}).get("category", {}).get("iou")
+        if prior is not None and iou["volt"][hi] <= prior + eps:
+            why += (f" VolT scores at or below the category mean shape ({prior:.3f}, which ignores the "
+                    "images): within this budget it did not learn to read shapes from the views, so the "
+                    "margin measures how trainable each encoder is, not what DiView adds to a converged "
+                    "VolT.")
         out.append(_verdict("C1", v, f"{hi}-view IoU EVolT {iou['evolt'][hi]:.3f} vs VolT "
                                      f"{iou['volt'][hi]:.3f} (Δ {d:+.3f}, F Δ {df:+.3f}; noise ±{eps:.3f})."
                                      f"{why}",

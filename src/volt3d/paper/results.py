@@ -29,6 +29,7 @@ from volt3d.paper.plan import (
     plan_runs,
     split_sizes,
 )
+from volt3d.paper.priors import PRIOR_NAMES
 
 
 def _md(header: Sequence[str], rows: Sequence[Sequence[Any]]) -> str:
@@ -70,6 +71,14 @@ def tables(plan: PaperPlan, s: dict, evals: dict[str, dict]) -> dict[str, str]:
     rows = [[f"{label(m)} {name}", *[_pair(s[key][m].get(v), ref3[key].get(m, {}).get(v)) for v in common]]
             for key, name in (("iou", "IoU"), ("fscore", "F-Score")) for m in models]
     t["table3_vs_paper"] = _md(["System", *map(str, common)], rows)
+    if s.get("priors"):
+        v_hi = max(v for m in models for v in s["iou"][m]) if models else v_max
+        t["priors"] = _md(["Prior (no images)", "threshold (val)", "test IoU", "class-mean IoU"], [
+            [PRIOR_NAMES[k], p_["threshold"], p_["iou"], p_["iou_class_mean"]]
+            for k, p_ in s["priors"].items()])
+        below = [label(m) for m in models if s["iou"][m].get(v_hi, 1.0) <= s["priors"]["category"]["iou"]]
+        t["priors"] += ("\n\nSystems at or below the category mean shape at " f"{v_hi} views: "
+                        + (", ".join(below) if below else "none") + ".")
     dep = s["depth"]
     depths = sorted({int(k) for d in dep.values() for k in d})
     t["depth"] = _md(["L", *[f"{label(m)} {k}" for m in dep for k in ("IoU", "F")]],
@@ -336,6 +345,13 @@ fit the budget (`volt3d.paper.steps_for_budget`):
 ## Table 3: overall IoU and F-Score per number of views, ours / paper
 
 {t['table3_vs_paper']}
+
+## Reference: shape priors that ignore the images
+
+The mean training occupancy, for all objects or per category (the category given), thresholded on val
+(`volt3d.paper.priors`): a system must beat these to show that it reads shapes from its views.
+
+{t.get('priors', 'Not measured (no dataset).')}
 
 ## Our Tables 2 and 3 in the paper's layout
 
