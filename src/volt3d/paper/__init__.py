@@ -19,7 +19,8 @@ results then say so.
 :mod:`~volt3d.paper.plan` holds the plan, the recipe and the cost table; :mod:`~volt3d.paper.runner` executes
 it; :mod:`~volt3d.paper.claims` turns the measured numbers into verdicts; :mod:`~volt3d.paper.results` writes
 the tables, figures and the document; :mod:`~volt3d.paper.priors` scores the shape priors that ignore the
-images (the floor a system must clear). Every public name is re-exported here (``from volt3d.paper import X``).
+images (the floor a system must clear). Every public name is re-exported here
+(``from volt3d.paper import X``).
 """
 
 from volt3d.paper.claims import ASSUMED_TOL, CLAIMS, MIN_TOL, count_params, summarize, tolerance, verdicts
