@@ -124,9 +124,11 @@ def test_verdicts_fail_on_numbers_that_contradict_them():
 def test_c1_says_when_volt_sits_at_the_category_prior():
     s = _numbers(evolt24=0.40, volt24=0.19)
     assert "category mean shape" not in paper.verdicts(s)[0]["text"]
-    s["priors"] = {"category": {"iou": 0.185}}
+    s["priors"] = {"global": {"iou": 0.15}, "category": {"iou": 0.195}}
     c1 = paper.verdicts(s)[0]
-    assert c1["verdict"] == "holds" and "at or below the category mean shape (0.185" in c1["text"]
+    assert c1["verdict"] == "holds" and "at or below the category mean shape (0.195" in c1["text"]
+    s["priors"]["global"]["iou"] = 0.188
+    assert "VolT scores at the global mean shape (0.188" in paper.verdicts(s)[0]["text"]
 
 
 def test_priors_on_a_dataset_with_one_shape_per_category(tmp_path):

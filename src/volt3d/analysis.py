@@ -251,14 +251,17 @@ def view_curves(evaluation: dict) -> dict[str, list]:
             "fscore": [per_view[x].get("fscore") for x in v]}
 
 
-def plot_views(curves: dict[str, dict], path: Path) -> None:
-    """Overall IoU and F-Score@1% against the number of views, one line per model."""
+def plot_views(curves: dict[str, dict], path: Path, iou_references: dict[str, float] | None = None) -> None:
+    """Overall IoU and F-Score@1% against the number of views, one line per model; ``iou_references``
+    {label: IoU} draws dashed horizontal lines on the IoU panel (e.g. shape priors that ignore the images)."""
     fig = Figure(figsize=(10, 3.6))
     axes = fig.subplots(1, 2)
     colors = _colors(curves)
     for ax, key, name in ((axes[0], "iou", "IoU"), (axes[1], "fscore", "F-Score@1%")):
         for lab, c in curves.items():
             ax.plot(c["views"], c[key], marker="o", color=colors[lab], label=lab)
+        for k, (lab, y) in enumerate((iou_references or {}).items() if key == "iou" else ()):
+            ax.axhline(y, color="0.35", linestyle=("--", ":", "-.")[k % 3], linewidth=1.2, label=lab)
         ax.set_xlabel("number of views")
         ax.set_ylabel(name)
         ax.grid(alpha=0.3)

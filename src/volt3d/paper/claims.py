@@ -107,12 +107,16 @@ def verdicts(summary: dict) -> list[dict]:
         why = "" if v == "holds" else (
             " DiView changes one projection per block; the paper's margin (+0.024) is of the order of the "
             "noise of short runs of small models, which may not yet use the extra path (see training steps).")
-        prior = (summary.get("priors") or {}).get("category", {}).get("iou")
-        if prior is not None and iou["volt"][hi] <= prior + eps:
-            why += (f" VolT scores at or below the category mean shape ({prior:.3f}, which ignores the "
-                    "images): within this budget it did not learn to read shapes from the views, so the "
-                    "margin measures how trainable each encoder is, not what DiView adds to a converged "
-                    "VolT.")
+        priors = summary.get("priors") or {}
+        glob, cat = (priors.get(k, {}).get("iou") for k in ("global", "category"))
+        if glob is not None and iou["volt"][hi] <= glob + eps:
+            why += (f" VolT scores at the global mean shape ({glob:.3f}: one prediction for every object): "
+                    "within this budget it did not learn to read shapes from the views, so the margin "
+                    "measures how trainable each encoder is, not what DiView adds to a converged VolT.")
+        elif cat is not None and iou["volt"][hi] <= cat + eps:
+            why += (f" VolT scores at or below the category mean shape ({cat:.3f}, which is given the "
+                    "category and ignores the images), so the margin compares encoders that have at most "
+                    "learned the category.")
         out.append(_verdict("C1", v, f"{hi}-view IoU EVolT {iou['evolt'][hi]:.3f} vs VolT "
                                      f"{iou['volt'][hi]:.3f} (Δ {d:+.3f}, F Δ {df:+.3f}; noise ±{eps:.3f})."
                                      f"{why}",

@@ -194,7 +194,8 @@ def figures(plan: PaperPlan, s: dict, evals: dict[str, dict]) -> list[str]:
     res = Path(plan.results)
     made = []
     if evals:
-        plot_views({label(m): view_curves(ev) for m, ev in evals.items()}, res / "views.png")
+        refs = {PRIOR_NAMES[k]: p["iou"] for k, p in (s.get("priors") or {}).items()}
+        plot_views({label(m): view_curves(ev) for m, ev in evals.items()}, res / "views.png", refs)
         made.append("views.png")
     if plot_bars(s, res / "bars.png"):
         made.append("bars.png")
