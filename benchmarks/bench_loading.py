@@ -129,7 +129,7 @@ def main() -> int:
                     )
                     print(json.dumps(rows[-1]), flush=True)
     result = {
-        "machine": f"{platform.processor() or platform.machine()}, {os.cpu_count()} CPUs (shared), "
+        "machine": f"{platform.processor() or platform.machine()}, {os.cpu_count()} CPUs, "
         f"load average {load_start:.1f} at the start, {os.getloadavg()[0]:.1f} at the end",
         "python": sys.version.split()[0],
         "torch": torch.__version__,
@@ -146,12 +146,13 @@ def main() -> int:
         f"Command: `{result['command']}`. 8 random views, training augmentations, batch 32, shuffled,",
         f"{args.workers} DataLoader workers (started each epoch, start-up included); best of {args.epochs} "
         "epochs after a warm-up epoch. Target ≥ 150 objects/s at 128².",
-        "Procedural data: the train split of a root made by `volt3d data generate --out /tmp/gen_bench "
-        "--per-category 62 --seed 1 --workers 2`."
+        f"Procedural data: the train split of `{args.root}` "
+        f"({next(r['objects'] for r in rows if r['data'].startswith('procedural'))} objects)."
         if args.root is not None
         else "",
         "",
-        "objects/s is wall-clock on this machine as it was (shared: see the load average); objects per",
+        "objects/s is wall-clock on this machine as it was (a load average above 2 means other jobs shared",
+        "its 2 cores: the figure is then a lower bound); objects per",
         "CPU-second counts the CPU time of the main process and the workers, a load-independent figure",
         "(2 uncontended workers deliver at most about twice it).",
         "",

@@ -217,8 +217,8 @@ def write_markdown(res: dict, path: Path) -> None:
         "",
         f"Machine: {res['machine']['cpu']}, {res['machine']['threads']} torch threads, torch "
         f"{res['machine']['torch']}. Load average at start / end: {res['loadavg_start']} / "
-        f"{res['loadavg_end']} (the CPU was shared with other processes; times are the best of several "
-        "runs, speeds lower bounds).",
+        f"{res['loadavg_end']} (times are the best of several runs; with a load "
+        "average above the thread count other processes shared the CPU and speeds are lower bounds).",
         f"Matmul ({res['matmul_n']}²): fp32 {fmt(mm['fp32'], 0)} GFLOP/s, bf16 {fmt(mm['bf16'], 0)} GFLOP/s.",
         "Produced by `.venv/bin/python benchmarks/bench_models.py`; raw numbers in `models.json`.",
         "",
