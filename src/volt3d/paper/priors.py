@@ -42,12 +42,12 @@ def prior_baselines(data_root: str | Path, thresholds: tuple[float, ...] = PRIOR
     if train is None or grids["val"][1] is None or grids["test"][1] is None:
         raise ValueError(f"{root / 'ShapeNet.json'}: the priors need train, val and test objects")
     ids = np.asarray(tax_train)
-    means = {"global": {t: train.mean(0) for t in set(ids)},
-             "category": {t: train[ids == t].mean(0) for t in set(ids)}}
+    overall = train.mean(0)
+    means = {"global": {}, "category": {t: train[ids == t].mean(0) for t in set(ids)}}
     out = {}
     for name, mean in means.items():
-        def predict(tax: list[str], _mean=mean) -> np.ndarray:
-            return np.stack([_mean.get(t, _mean[next(iter(_mean))]) for t in tax]).astype(np.float32)
+        def predict(tax: list[str], _mean=mean) -> np.ndarray:  # a category without training objects: global
+            return np.stack([_mean.get(t, overall) for t in tax]).astype(np.float32)
 
         val_ious = metrics.iou_batch(predict(grids["val"][0]), grids["val"][1], thresholds)
         t = metrics.choose_threshold(val_ious, thresholds)
