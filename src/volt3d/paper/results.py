@@ -72,12 +72,11 @@ def tables(plan: PaperPlan, s: dict, evals: dict[str, dict]) -> dict[str, str]:
             for key, name in (("iou", "IoU"), ("fscore", "F-Score")) for m in models]
     t["table3_vs_paper"] = _md(["System", *map(str, common)], rows)
     if s.get("priors"):
-        v_hi = max(v for m in models for v in s["iou"][m]) if models else v_max
         t["priors"] = _md(["Prior (no images)", "threshold (val)", "test IoU", "class-mean IoU"], [
             [PRIOR_NAMES[k], p_["threshold"], p_["iou"], p_["iou_class_mean"]]
             for k, p_ in s["priors"].items()])
-        below = [label(m) for m in models if s["iou"][m].get(v_hi, 1.0) <= s["priors"]["category"]["iou"]]
-        t["priors"] += ("\n\nSystems at or below the category mean shape at " f"{v_hi} views: "
+        below = [label(m) for m in models if s["iou"][m].get(v_max, 1.0) <= s["priors"]["category"]["iou"]]
+        t["priors"] += (f"\n\nSystems at or below the category mean shape at {v_max} views: "
                         + (", ".join(below) if below else "none") + ".")
     dep = s["depth"]
     depths = sorted({int(k) for d in dep.values() for k in d})
