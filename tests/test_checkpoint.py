@@ -125,3 +125,26 @@ def test_clear_errors(model, tmp_path):
         ck.load_model(path)
     with pytest.raises(FileNotFoundError, match="no training state"):
         ck.load_training_state(path, model)
+
+
+def test_small_checkpoint_of_the_old_trunk_still_loads(tmp_path):
+    """VolT/EVolT-small checkpoints from before the patchify stem record no trunk overrides; they load
+    with the old trunk (LEGACY_SMALL_TRUNK) and say so in their meta."""
+    torch.manual_seed(0)
+    old = create_model("evolt", "small", d=32, heads=2, d_ff=64, **ck.LEGACY_SMALL_TRUNK).eval()
+    path = ck.save_checkpoint(tmp_path / "old", old, {"threshold": 0.3})
+    spec_file = path / "meta.json"
+    meta = json.loads(spec_file.read_text())
+    meta["model"]["overrides"] = {"d": 32, "heads": 2, "d_ff": 64}  # as the old code wrote it
+    spec_file.write_text(json.dumps(meta))
+    loaded, meta = ck.load_model(path)
+    assert meta["model"]["overrides"] == {**ck.LEGACY_SMALL_TRUNK, "d": 32, "heads": 2, "d_ff": 64}
+    x = torch.randn(1, 2, 3, 128, 128)
+    torch.testing.assert_close(loaded(x), old(x), rtol=0, atol=0)
+    other = create_model("volt", "small", d=32, heads=2, d_ff=64).eval()  # a different model: still refused
+    path = ck.save_checkpoint(tmp_path / "other", other, {})
+    meta = json.loads((path / "meta.json").read_text())
+    meta["model"]["name"] = "evolt"
+    (path / "meta.json").write_text(json.dumps(meta))
+    with pytest.raises(ValueError, match="does not fit model"):
+        ck.load_model(path)

@@ -153,8 +153,10 @@ def test_overfits_four_objects(tmp_path, model):
 
 
 def test_gradient_accumulation_matches_the_large_batch(data, tmp_path):
-    """batch 4 == batch 2 × grad_accum 2 (frozen trunk: BatchNorm in eval mode, batches do not interact)."""
-    kw = dict(max_steps=3, n_views_range=[1, 3], model_overrides={**TINY, "freeze_backbone": True})
+    """batch 4 == batch 2 × grad_accum 2 (frozen trunk: BatchNorm in eval mode, batches do not interact).
+    fp32: bf16 rounds a batch of 4 and two of 2 differently (the fast path has its own test, test_fast)."""
+    kw = dict(max_steps=3, n_views_range=[1, 3], model_overrides={**TINY, "freeze_backbone": True},
+              bf16=False)
     runs = [engine.train(config(data, tmp_path / "a", batch_size=4, **kw)),
             engine.train(config(data, tmp_path / "b", batch_size=2, grad_accum=2, **kw))]
     logs = [[r for r in map(json.loads, (run / "metrics.jsonl").read_text().splitlines()) if "loss" in r]
@@ -226,7 +228,8 @@ def test_ddp_two_processes_on_gloo(data, tmp_path):
     """``torchrun --nproc_per_node 2 -m volt3d.cli train``: DDP on gloo; rank 0 alone logs and checkpoints;
     2 ranks × batch 2 give the weights of 1 process × batch 4."""
     frozen = {**TINY, "freeze_backbone": True}  # BatchNorm in eval mode, so batches do not interact
-    kw = dict(max_steps=3, n_views_range=[1, 3], model_overrides=frozen, device="cpu")
+    # fp32, as in the gradient-accumulation test: bf16 rounds one batch of 4 and two of 2 differently.
+    kw = dict(max_steps=3, n_views_range=[1, 3], model_overrides=frozen, device="cpu", bf16=False)
     cfg = tmp_path / "ddp.yaml"
     cfg.write_text(yaml.safe_dump(json.loads(json.dumps(to_dict(config(data, tmp_path / "ddp", **kw))))))
     env = {**os.environ, "OMP_NUM_THREADS": "1"}

@@ -62,8 +62,8 @@ def test_reconstruct_real_sample_as_the_dataset_does(reconstructor, sample_root)
         grid = reconstructor.reconstruct([folder / f"{v:02d}.png" for v in range(3)])
         assert grid.shape == (32, 32, 32) and grid.dtype == np.float32
         assert 0.0 <= grid.min() and grid.max() <= 1.0
-        with torch.no_grad():
-            expected = torch.sigmoid(reconstructor.model(item["images"][None]))[0].numpy()
+        with torch.no_grad():  # the reconstructor's own runner (the fast path): the same input, same result
+            expected = torch.sigmoid(reconstructor.runner(item["images"][None]))[0].numpy()
         np.testing.assert_allclose(grid, expected, atol=1e-5)
 
 

@@ -72,10 +72,10 @@ class AppBackend:
     """The app's work, free of Gradio: checks, reconstruction, meshing into ``workdir``."""
 
     def __init__(self, checkpoint: str | os.PathLike, *, workdir: Path, limits: AppLimits = AppLimits(),
-                 device: str = "cpu"):
+                 device: str = "cpu", fast: bool = True, compile: bool = False):
         from volt3d.inference import load
 
-        self.model = load(checkpoint, device=device, max_views=limits.max_images)
+        self.model = load(checkpoint, device=device, max_views=limits.max_images, fast=fast, compile=compile)
         self.workdir = workdir
         self.limits = limits
 
@@ -140,10 +140,13 @@ def _gradio(workdir: Path):
 
 
 def build_app(checkpoint: str | os.PathLike, *, workdir: Path, data_root: str | os.PathLike | None = None,
-              limits: AppLimits = AppLimits(), device: str = "cpu") -> Any:
-    """The ``gr.Blocks`` page (not launched); all its files go under ``workdir``."""
+              limits: AppLimits = AppLimits(), device: str = "cpu", fast: bool = True,
+              compile: bool = False) -> Any:
+    """The ``gr.Blocks`` page (not launched); all its files go under ``workdir``. ``fast`` and
+    ``compile``: see :class:`volt3d.inference.Reconstructor`."""
     gr = _gradio(workdir)
-    backend = AppBackend(checkpoint, workdir=workdir, limits=limits, device=device)
+    backend = AppBackend(checkpoint, workdir=workdir, limits=limits, device=device, fast=fast,
+                         compile=compile)
     examples = example_objects(data_root) if data_root else {}
     spec = backend.model.meta.get("model", {})
 
@@ -207,13 +210,14 @@ def build_app(checkpoint: str | os.PathLike, *, workdir: Path, data_root: str | 
 
 def serve(checkpoint: str | os.PathLike, *, host: str = "127.0.0.1", port: int = 7860,
           data_root: str | os.PathLike | None = None, limits: AppLimits = AppLimits(),
-          device: str = "cpu") -> None:
+          device: str = "cpu", fast: bool = True, compile: bool = False) -> None:
     """Build the page and serve it until interrupted; the temporary directory is removed on exit."""
     workdir = Path(tempfile.mkdtemp(prefix="volt3d-app-"))
     if threading.current_thread() is threading.main_thread():
         signal.signal(signal.SIGTERM, lambda *_: sys.exit(0))  # so that `finally` removes workdir
     try:
-        demo = build_app(checkpoint, workdir=workdir, data_root=data_root, limits=limits, device=device)
+        demo = build_app(checkpoint, workdir=workdir, data_root=data_root, limits=limits, device=device,
+                         fast=fast, compile=compile)
         print(f"volt3d app: files go to {workdir}", flush=True)
         demo.queue(default_concurrency_limit=1).launch(
             server_name=host, server_port=port, share=False, inbrowser=False, max_file_size=limits.max_bytes,

@@ -131,6 +131,13 @@ def _load_optimizer_state(optimizer: torch.optim.Optimizer, tensors: dict, js: d
         pid, k = key.split("/", 1)
         state.setdefault(int(pid), {})[k] = v
     optimizer.load_state_dict({"state": state, "param_groups": js["param_groups"]})
+    # Saved tensors are contiguous; a channels-last parameter needs its moments in its own layout, or
+    # the fused AdamW, which walks parameter and state memory in step, pairs the wrong elements.
+    for group in optimizer.param_groups:
+        for p in group["params"]:
+            for k, v in optimizer.state.get(p, {}).items():
+                if torch.is_tensor(v) and v.shape == p.shape and v.stride() != p.stride():
+                    optimizer.state[p][k] = torch.empty_like(p, dtype=v.dtype).copy_(v)
 
 
 def capture_rng() -> tuple[dict[str, torch.Tensor], dict]:
@@ -272,12 +279,25 @@ def _describe(spec: dict) -> str:
     return f"{spec.get('name')!r} preset {spec.get('preset')!r}{extra}"
 
 
+# The small CNN of VolT/EVolT-small before its patchify stem (docs/models.md): checkpoints written then
+# record no overrides for it, and load with these.
+LEGACY_SMALL_TRUNK = {"small_stem": 2, "small_channels": [32, 64, 128, 256]}
+
+
+def _mismatch(own: dict[str, torch.Tensor], state: dict[str, torch.Tensor]) -> tuple[list, list, list]:
+    """Missing keys, unexpected keys and shape mismatches of ``state`` against the model's ``own``."""
+    shapes = [f"{k}: checkpoint {tuple(state[k].shape)} vs model {tuple(own[k].shape)}"
+              for k in own if k in state and state[k].shape != own[k].shape]
+    return sorted(set(own) - set(state)), sorted(set(state) - set(own)), shapes
+
+
 def load_model(path: str | Path, map_location: str | torch.device = "cpu") -> tuple[nn.Module, dict]:
     """Rebuild the model of a checkpoint with ``create_model`` and load its weights: ``(model, meta)``.
 
     The model is returned in eval mode. Errors name the file and say what was expected: a missing
     checkpoint, a model name this volt3d does not register, a newer format, weights of another
-    model (missing/unexpected keys or shapes), a pickle that is not plain tensors.
+    model (missing/unexpected keys or shapes), a pickle that is not plain tensors. A VolT/EVolT-small
+    checkpoint from before the small CNN's patchify stem loads with :data:`LEGACY_SMALL_TRUNK`.
     """
     from volt3d.models import create_model, list_models
 
@@ -293,11 +313,14 @@ def load_model(path: str | Path, map_location: str | torch.device = "cpu") -> tu
         raise ValueError(f"checkpoint {weights} is for model {spec.get('name')!r}, which this volt3d "
                          f"does not register; registered models: {', '.join(list_models())}")
     model = create_model(spec["name"], spec.get("preset", "small"), **spec.get("overrides", {}))
-    own = model.state_dict()
-    missing = sorted(set(own) - set(state))
-    unexpected = sorted(set(state) - set(own))
-    shapes = [f"{k}: checkpoint {tuple(state[k].shape)} vs model {tuple(own[k].shape)}"
-              for k in own if k in state and state[k].shape != own[k].shape]
+    missing, unexpected, shapes = _mismatch(model.state_dict(), state)
+    legacy = {**LEGACY_SMALL_TRUNK, **spec.get("overrides", {})}
+    if (missing or unexpected or shapes) and spec["name"] in ("volt", "evolt") \
+            and spec.get("preset", "small") == "small" and legacy != spec.get("overrides", {}):
+        old = create_model(spec["name"], "small", **legacy)
+        if not any(_mismatch(old.state_dict(), state)):
+            model, missing, unexpected, shapes = old, [], [], []
+            meta = {**meta, "model": {**spec, "overrides": legacy}}
     if missing or unexpected or shapes:
         raise ValueError(f"checkpoint {weights} does not fit model {_describe(spec)} (a checkpoint of "
                          f"another model or version?): {len(missing)} missing keys {missing[:3]}, "

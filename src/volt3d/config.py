@@ -96,6 +96,8 @@ class TrainConfig:
     else epochs × steps per epoch), so a run stopped early and resumed follows the same schedule.
     With a time budget the schedule advances by max(step / horizon, elapsed / budget).
     Training views: ``n_views`` each step, or a count drawn per step from ``n_views_range`` (inclusive).
+    The fast path is the default: bf16 autocast, channels-last memory and the fused AdamW
+    (``benchmarks/README.md``); ``bf16=false channels_last=false`` gives the plain fp32 path.
     """
 
     model: str = "evolt"
@@ -124,11 +126,13 @@ class TrainConfig:
     val_every: int = 1  # epochs between validations (and checkpoints); always after the last step
     val_max_objects: int | None = None
     thresholds: tuple[float, ...] = (0.2, 0.3, 0.4, 0.5)
-    bf16: bool = False
-    channels_last: bool = False
-    compile: bool = False
+    bf16: bool = True  # bf16 autocast (ignored, with a warning, where the device has no native bf16)
+    channels_last: bool = True  # channels-last images and 2-D conv kernels
+    compile: bool | None = None  # torch.compile the model; None: only runs of >= COMPILE_MIN_STEPS steps
     device: str = "auto"
+    threads: int | None = None  # intra-op CPU threads; None: one per core left free by other processes
     num_workers: int = 2
+    cache_dir: str | None = None  # decoded renders kept here as uint8 .npy, memory-mapped (ShapeNetR2N2)
     seed: int = 0
     max_nonfinite: int = 5
     log_every: int = 10
@@ -146,10 +150,15 @@ class TrainConfig:
             if not 1 <= lo <= hi:
                 raise ValueError(f"config key 'n_views_range': expected [lo, hi] with 1 <= lo <= hi, "
                                  f"found {self.n_views_range}")
+        if self.threads is not None and self.threads < 1:
+            raise ValueError(f"config key 'threads': expected >= 1 or None, found {self.threads}")
         for key in ("batch_size", "grad_accum", "n_views", "val_views", "val_every", "epochs",
                     "max_nonfinite"):
             if getattr(self, key) < 1:
                 raise ValueError(f"config key {key!r}: expected >= 1, found {getattr(self, key)}")
+
+
+COMPILE_MIN_STEPS = 2000  # compiling costs 30-60 s on 2 cores and saves ~20 % per step: pays after ~1,500
 
 
 def train_config(preset: str = "small") -> TrainConfig:
@@ -159,7 +168,7 @@ def train_config(preset: str = "small") -> TrainConfig:
     a short warm-up and a larger LR, as small models trained for minutes need.
     """
     if preset == "paper":
-        return TrainConfig(preset="paper", batch_size=64, lr=1e-4, warmup_steps=1000, epochs=250, bf16=True)
+        return TrainConfig(preset="paper", batch_size=64, lr=1e-4, warmup_steps=1000, epochs=250)
     if preset == "small":
         return TrainConfig(preset="small", batch_size=16, lr=1e-3, warmup_steps=50, epochs=50)
     raise KeyError(f"unknown training preset {preset!r}; expected 'small' or 'paper'")

@@ -16,11 +16,12 @@ from __future__ import annotations
 
 import contextlib
 import dataclasses
-import itertools
+import importlib.util
 import json
 import math
 import random
 import shlex
+import shutil
 import time
 import warnings
 from collections.abc import Callable, Iterator, Sequence
@@ -35,12 +36,14 @@ from tqdm.auto import tqdm
 
 from volt3d import metrics
 from volt3d.checkpoint import atomic_write_json, load_training_state, save_checkpoint
-from volt3d.config import TrainConfig, apply_overrides, to_dict
+from volt3d.config import COMPILE_MIN_STEPS, TrainConfig, apply_overrides, to_dict
 from volt3d.data.r2n2 import ShapeNetR2N2, load_split, split_items
 from volt3d.data.transforms import Preprocess, PreprocessConfig
 from volt3d.distributed import DistInfo, all_reduce, setup_distributed
+from volt3d.fast import bf16_supported, channels_last_views, to_channels_last
 from volt3d.losses import get_loss
 from volt3d.models import create_model
+from volt3d.threads import ThreadGovernor, configure_threads, loader_worker_init
 
 
 def _key_seed(*key: int) -> int:
@@ -111,6 +114,7 @@ class TrainBatches(torch.utils.data.Sampler):
 def _loader(dataset, *, device: torch.device, num_workers: int, batch_sampler=None, batch_size: int = 1,
             indices: Sequence[int] | None = None, persistent: bool = True) -> torch.utils.data.DataLoader:
     kwargs = dict(num_workers=num_workers, pin_memory=device.type == "cuda",
+                  worker_init_fn=loader_worker_init,  # idle priority: see volt3d.threads
                   generator=torch.Generator(),  # keep the loader from drawing on the global RNG
                   persistent_workers=persistent and num_workers > 0)
     if num_workers > 0:
@@ -134,8 +138,7 @@ def _split_file(data_root: str | Path, split_file: str | Path | None) -> Path | 
 def _to_device(batch: dict, info: DistInfo, channels_last: bool) -> tuple[torch.Tensor, torch.Tensor]:
     images = batch["images"].to(info.device, non_blocking=True)
     if channels_last:
-        # Strides such that images.flatten(0, 1) (what the CNN sees) is a channels_last (B·M, 3, S, S).
-        images = images.permute(0, 1, 3, 4, 2).contiguous().permute(0, 1, 4, 2, 3)
+        images = channels_last_views(images)
     return images, batch["voxels"].to(info.device, non_blocking=True)
 
 
@@ -143,21 +146,36 @@ def channels_last_2d(model: nn.Module) -> nn.Module:
     """``model`` (in place) with every 4-D parameter and buffer (2-D conv kernels) in channels_last; 5-D ones
     (Conv3d kernels of Pix2Vox, 3D-R2N2, AttSets) are left as they are, where
     ``model.to(memory_format=torch.channels_last)`` would raise on them."""
-    for t in itertools.chain(model.parameters(), model.buffers()):
-        if t.dim() == 4:
-            t.data = t.data.contiguous(memory_format=torch.channels_last)
-    return model
+    return to_channels_last(model, three_d=False)
 
 
 # ---- optimisation -----------------------------------------------------------------------------------------
 
 def build_optimizer(model: nn.Module, cfg: TrainConfig) -> torch.optim.AdamW:
     """AdamW with decoupled weight decay on weight matrices and kernels only (no decay on biases,
-    norms and other vectors), β = (0.9, 0.999) as in the paper."""
+    norms and other vectors), β = (0.9, 0.999) as in the paper.
+
+    The fused implementation (one kernel for every parameter, on CPU and CUDA) where all parameters
+    are floating point on such a device: the same update as the per-parameter loop, in a tenth of its
+    kernel launches (``benchmarks/README.md``)."""
     params = [p for p in model.parameters() if p.requires_grad]
     groups = [{"params": [p for p in params if p.ndim >= 2], "weight_decay": cfg.weight_decay},
               {"params": [p for p in params if p.ndim < 2], "weight_decay": 0.0}]
-    return torch.optim.AdamW([g for g in groups if g["params"]], lr=cfg.lr, betas=(0.9, 0.999))
+    fused = bool(params) and all(p.is_floating_point() and p.device.type in ("cpu", "cuda") for p in params)
+    return torch.optim.AdamW([g for g in groups if g["params"]], lr=cfg.lr, betas=(0.9, 0.999),
+                             fused=fused or None)
+
+
+def should_compile(compile: bool | None, steps: int, device: torch.device) -> bool:
+    """``compile`` if set; else (None) whether ``steps`` more steps pay for compiling, on a device
+    inductor can compile for here (a C++ compiler for CPU, Triton for CUDA)."""
+    if compile is not None:
+        return compile
+    if steps < COMPILE_MIN_STEPS:
+        return False
+    if device.type == "cpu":
+        return any(shutil.which(c) for c in ("g++", "clang++", "c++"))
+    return device.type == "cuda" and importlib.util.find_spec("triton") is not None
 
 
 def lr_factor(step: int, *, horizon: int, warmup: int, schedule: str = "cosine", min_ratio: float = 0.01,
@@ -339,6 +357,11 @@ def train(cfg: TrainConfig, *, resume: bool = False, command: str | Sequence[str
     comes first, then validates and checkpoints. Run under ``torchrun`` for DDP.
     """
     info = setup_distributed(cfg.device)
+    if cfg.bf16 and not bf16_supported(info.device):
+        if info.main:
+            warnings.warn(f"bf16 is emulated on {info.device} (no native bf16 matmul): training in fp32",
+                          RuntimeWarning, stacklevel=2)
+        cfg = dataclasses.replace(cfg, bf16=False)
     run = Path(cfg.out_dir)
     if isinstance(command, list | tuple):
         command = shlex.join(command)
@@ -348,7 +371,8 @@ def train(cfg: TrainConfig, *, resume: bool = False, command: str | Sequence[str
     model = create_model(cfg.model, cfg.preset, **cfg.model_overrides)
     pre = preprocess_config(cfg, model.input_size)
     split_file = _split_file(cfg.data_root, cfg.split_file)
-    common = dict(root=cfg.data_root, split_file=split_file, categories=cfg.categories, seed=cfg.seed)
+    common = dict(root=cfg.data_root, split_file=split_file, categories=cfg.categories, seed=cfg.seed,
+                  cache_dir=cfg.cache_dir)
     train_views = cfg.n_views_range[1] if cfg.n_views_range else cfg.n_views
     train_set = ShapeNetR2N2(split="train", n_views=train_views, view_selection="random",
                              preprocess=Preprocess(pre, train=True), **common)
@@ -360,6 +384,11 @@ def train(cfg: TrainConfig, *, resume: bool = False, command: str | Sequence[str
         warnings.warn(f"no val objects in {split_file or 'the packaged split'}: no validation, no best "
                       "checkpoint", RuntimeWarning, stacklevel=2)
 
+    governor = None
+    if info.device.type == "cpu" and (cfg.threads is not None or info.world == 1):
+        # Under torchrun the launcher's OMP_NUM_THREADS (one per process by default) stands.
+        configure_threads(cfg.threads)
+        governor = ThreadGovernor() if cfg.threads is None else None
     model.to(info.device)
     if cfg.channels_last:
         channels_last_2d(model)
@@ -378,8 +407,6 @@ def train(cfg: TrainConfig, *, resume: bool = False, command: str | Sequence[str
     if info.world > 1:
         ids = [info.device] if info.device.type == "cuda" else None
         net = nn.parallel.DistributedDataParallel(model, device_ids=ids)
-    if cfg.compile:
-        net = torch.compile(net)
 
     sampler = TrainBatches(len(train_set), cfg.batch_size, n_views=cfg.n_views,
                            n_views_range=cfg.n_views_range, accum=cfg.grad_accum, rank=info.rank,
@@ -393,6 +420,8 @@ def train(cfg: TrainConfig, *, resume: bool = False, command: str | Sequence[str
                              num_workers=cfg.num_workers)
     steps_per_epoch = sampler.batches // cfg.grad_accum
     horizon = cfg.schedule_steps or cfg.max_steps or cfg.epochs * steps_per_epoch
+    if should_compile(cfg.compile, horizon - state.step, info.device):
+        net = torch.compile(net)
     budget = cfg.time_budget_minutes * 60 if cfg.time_budget_minutes else None
     start, elapsed0 = time.perf_counter(), state.elapsed
     log = _RunLog(run, tensorboard=cfg.tensorboard) if info.main else None
@@ -422,6 +451,8 @@ def train(cfg: TrainConfig, *, resume: bool = False, command: str | Sequence[str
 
     def on_step(record: dict) -> None:
         bar.update(1)
+        if governor is not None:
+            governor.update()
         if record and log is not None:
             log({"split": "train", **record})
             bar.set_postfix(loss=f"{record['loss']:.4f}" if record["loss"] is not None else "nan",

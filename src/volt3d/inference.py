@@ -82,16 +82,23 @@ class Reconstructor:
     137² as the R2N2 renders) and then the dataset's evaluation preprocessing
     (``volt3d.data.transforms.Preprocess(cfg, train=False)``), so a photo reaches the model the
     way a test render does. M = 1 .. ``max_views`` views, in any order.
+
+    ``fast`` (default) runs :class:`volt3d.fast.FastInference`: bf16 weights and channels-last
+    memory where the device has native bf16, several times faster than fp32 on CPU; probabilities
+    then differ from fp32 by about 1e-2. ``fast=False`` runs the model in fp32 as it was trained.
+    ``compile`` also compiles it (pays off in a long-running process only).
     """
 
     def __init__(self, model: torch.nn.Module, meta: dict[str, Any], *, device: str | torch.device = "cpu",
-                 max_views: int = MAX_VIEWS):
+                 max_views: int = MAX_VIEWS, fast: bool = True, compile: bool = False):
         from volt3d.config import apply_overrides
         from volt3d.data.transforms import Preprocess, PreprocessConfig
+        from volt3d.fast import FastInference
 
         self.meta = meta
         self.device = torch.device(device)
         self.model = model.to(self.device).eval()
+        self.runner = FastInference(self.model, compile=compile) if fast else self.model
         self.max_views = max_views
         self.threshold = float(meta.get("threshold") or 0.3)
         cfg = apply_overrides(PreprocessConfig(), dict(meta.get("preprocess") or {}))
@@ -127,7 +134,7 @@ class Reconstructor:
     @torch.inference_mode()
     def predict(self, x: torch.Tensor) -> np.ndarray:
         """Occupancy probabilities float32 (D, D, D) [x, y, z] of model input (1, M, 3, S, S)."""
-        logits = self.model(x.to(self.device))
+        logits = self.runner(x.to(self.device))
         return torch.sigmoid(logits.float())[0].cpu().numpy()
 
     def reconstruct(self, images: ImageSource | Sequence[ImageSource],
@@ -141,14 +148,15 @@ class Reconstructor:
 
 
 def load(checkpoint: str | os.PathLike, *, device: str | torch.device = "cpu",
-         max_views: int = MAX_VIEWS) -> Reconstructor:
+         max_views: int = MAX_VIEWS, fast: bool = True, compile: bool = False) -> Reconstructor:
     """The :class:`Reconstructor` of a checkpoint (directory, ``.safetensors`` + ``.json``, run
     directory, or a legacy ``.pth`` read with ``weights_only=True``). Everything needed (model
-    name, preset, overrides, input size, preprocessing, threshold) comes from the checkpoint."""
+    name, preset, overrides, input size, preprocessing, threshold) comes from the checkpoint;
+    ``fast`` and ``compile``: see :class:`Reconstructor`."""
     from volt3d.checkpoint import load_model
 
     model, meta = load_model(checkpoint, map_location=device)
-    return Reconstructor(model, meta, device=device, max_views=max_views)
+    return Reconstructor(model, meta, device=device, max_views=max_views, fast=fast, compile=compile)
 
 
 def _as_grid(grid: Any) -> np.ndarray:

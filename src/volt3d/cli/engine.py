@@ -37,7 +37,7 @@ def _train_config(args: argparse.Namespace):
 
     flags = {"model": args.model, "preset": args.preset, "data_root": args.data, "out_dir": args.out,
              "split_file": args.split_file, "epochs": args.epochs, "max_steps": args.max_steps,
-             "time_budget_minutes": args.time_budget, "device": args.device}
+             "time_budget_minutes": args.time_budget, "device": args.device, "threads": args.threads}
     flags = {k: v for k, v in flags.items() if v is not None}
     saved = Path(args.out) / "config.json"
     if args.resume and saved.is_file():
@@ -85,16 +85,14 @@ def _command(name: str, args: argparse.Namespace, positional: tuple[str, ...] = 
 
 
 def _threads(args: argparse.Namespace) -> None:
-    if getattr(args, "threads", None):
-        import torch
+    from volt3d.threads import configure_threads
 
-        torch.set_num_threads(args.threads)
+    configure_threads(getattr(args, "threads", None))
 
 
 def cmd_train(args: argparse.Namespace) -> int:
     from volt3d.engine import train
 
-    _threads(args)
     cfg = _train_config(args)
     command = _command("train", args, positional=("overrides",))
     run = train(cfg, resume=args.resume, command=command)
@@ -142,9 +140,18 @@ DEMO_TRAIN = {"batch_size": 16, "n_views_range": [2, 8], "val_views": 8, "val_ev
               "channels_last": True, "preprocess": {"horizontal_flip": False}}
 
 
-def run_demo(out: Path, *, per_category: int = 40, minutes: float = 10.0, workers: int = 2, seed: int = 0,
-             views: tuple[int, ...] = EVAL_VIEWS, progress: bool = True, **train_overrides) -> Path:
-    """The demo's steps, each skipped when its output exists (so a rerun resumes): returns report.html."""
+DEMO_STEPS = 3000
+DEMO_CAP_MINUTES = 20.0
+
+
+def run_demo(out: Path, *, per_category: int = 40, steps: int = DEMO_STEPS, minutes: float = DEMO_CAP_MINUTES,
+             workers: int = 2, seed: int = 0, views: tuple[int, ...] = EVAL_VIEWS, progress: bool = True,
+             **train_overrides) -> Path:
+    """The demo's steps, each skipped when its output exists (so a rerun resumes): returns report.html.
+
+    Training is budgeted by optimiser ``steps``, so the result does not depend on how busy the machine
+    is; ``minutes`` is only a cap, set well above the time the steps take on an idle 2-core machine
+    (the LR schedule follows the steps unless the run falls below about half that speed)."""
     from volt3d.config import load_train_config
     from volt3d.data.check import check_dataset
     from volt3d.data.procedural.generate import generate_dataset
@@ -160,9 +167,10 @@ def run_demo(out: Path, *, per_category: int = 40, minutes: float = 10.0, worker
     if problems:
         raise RuntimeError(f"generated dataset {data} has {len(problems)} problems, e.g. "
                            + "; ".join(problems[:5]))
-    step(f"2/6 train EVolT-small for {minutes:g} min -> {run}")
+    step(f"2/6 train EVolT-small for {steps} steps (at most {minutes:g} min) -> {run}")
     cfg = load_train_config(None, None, {"model": "evolt", "preset": "small", "data_root": str(data),
-                                         "out_dir": str(run), "time_budget_minutes": minutes, "seed": seed,
+                                         "out_dir": str(run), "max_steps": steps,
+                                         "time_budget_minutes": minutes, "seed": seed,
                                          "num_workers": workers, "progress": progress,
                                          **DEMO_TRAIN, **train_overrides})
     train(cfg, resume=True, command=f"volt3d demo --out {shlex.quote(str(out))}")
@@ -221,8 +229,8 @@ def _export_example(checkpoint: Path, data: Path, run: Path, n_views: int) -> Pa
 def cmd_demo(args: argparse.Namespace) -> int:
     _threads(args)
     t = time.perf_counter()
-    report = run_demo(Path(args.out), per_category=args.per_category, minutes=args.minutes,
-                      workers=args.workers, seed=args.seed, views=args.views)
+    report = run_demo(Path(args.out), per_category=args.per_category, steps=args.steps, minutes=args.minutes,
+                      workers=args.workers, seed=args.seed, views=args.views, threads=args.threads)
     results = json.loads((Path(args.out) / "evolt-small" / "eval" / "results.json").read_text())
     m = str(max(args.views))
     print(f"EVolT-small, test IoU at {m} views: {results['per_view'][m]['iou']:.4f} (threshold "
@@ -231,8 +239,8 @@ def cmd_demo(args: argparse.Namespace) -> int:
     return 0
 
 
-THREADS_HELP = ("intra-op CPU threads of this process; on a busy machine 2 threads that wait for each other "
-                "can be 10x slower than 1")
+THREADS_HELP = ("intra-op CPU threads of this process (default: one per free core; training follows the "
+                "machine's load as it changes, see volt3d.threads)")
 DESCRIPTIONS = {
     "train": ("train a registered model on a ShapeNet-R2N2-layout root",
               "Train a model (volt, evolt, volt_plus, pix2vox_*, r2n2, attsets). Writes RUN/config.json, "
@@ -253,9 +261,9 @@ DESCRIPTIONS = {
                "Tables (from each run's evaluation), figures (RUN/analysis), training curves, the configs "
                "and the commands of the runs, in one self-contained HTML file and a Markdown file."),
     "demo": ("the whole job on a procedural dataset (what `make demo` runs)",
-             "Generate a procedural ShapeNet (13 categories), check it, train EVolT-small for a fixed time, "
-             "evaluate at 1..24 views, analyze, export one test reconstruction, write the report. Steps "
-             "already done are skipped, so a rerun resumes."),
+             "Generate a procedural ShapeNet (13 categories), check it, train EVolT-small for a fixed "
+             "number of steps, evaluate at 1..24 views, analyze, export one test reconstruction, write the "
+             "report. Steps already done are skipped, so a rerun resumes."),
 }
 
 
@@ -267,8 +275,7 @@ def register(subparsers: argparse._SubParsersAction) -> None:
         p = subparsers.add_parser(name, help=short, description=long, **kw)
         p.add_argument("--debug", action="store_true", help="show the traceback of an error")
         if name != "report":
-            p.add_argument("--threads", type=int, default=1 if name == "demo" else None, metavar="N",
-                           help=THREADS_HELP + (" (default 1)" if name == "demo" else " (default: torch's)"))
+            p.add_argument("--threads", type=int, default=None, metavar="N", help=THREADS_HELP)
         p.set_defaults(func=func)
         return p
 
@@ -324,7 +331,11 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     p = parser("demo", cmd_demo)
     p.add_argument("--out", default="runs/demo", metavar="DIR", help="default runs/demo")
     p.add_argument("--per-category", type=int, default=40, help="objects per category (default 40)")
-    p.add_argument("--minutes", type=float, default=10.0, help="training time budget (default 10)")
+    p.add_argument("--steps", type=int, default=DEMO_STEPS,
+                   help=f"training steps (default {DEMO_STEPS}): the result does not depend on the load")
+    p.add_argument("--minutes", type=float, default=DEMO_CAP_MINUTES,
+                   help=f"cap on the training minutes, a safety net on a busy machine "
+                        f"(default {DEMO_CAP_MINUTES:g})")
     p.add_argument("--workers", type=int, default=2, help="processes for generation and loading (default 2)")
     p.add_argument("--views", type=_views, default=list(EVAL_VIEWS), metavar="1,2,...",
                    help="evaluation view counts")

@@ -59,6 +59,9 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     p.add_argument("--save-views", metavar="DIR", default=None,
                    help="also write the framed 137x137 RGBA views to DIR (to check the masks)")
     p.add_argument("--device", default="cpu", help="torch device (default cpu)")
+    p.add_argument("--fast", action=argparse.BooleanOptionalAction, default=True,
+                   help="bf16 weights and channels-last memory where the device has native bf16 (default); "
+                        "--no-fast runs fp32")
     p.add_argument("--max-views", type=int, default=MAX_VIEWS,
                    help=f"most images accepted (default {MAX_VIEWS})")
     p.add_argument("--debug", action="store_true", help="show tracebacks")
@@ -78,6 +81,10 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     a.add_argument("--max-file-mb", type=float, default=MAX_FILE_BYTES / 2**20,
                    help=f"largest file per image, MiB (default {MAX_FILE_BYTES / 2**20:.0f})")
     a.add_argument("--device", default="cpu", help="torch device (default cpu)")
+    a.add_argument("--fast", action=argparse.BooleanOptionalAction, default=True,
+                   help="bf16 weights and channels-last memory (default); --no-fast runs fp32")
+    a.add_argument("--compile", action="store_true",
+                   help="also compile the model (the first request per view count waits for it)")
     a.add_argument("--debug", action="store_true", help="show tracebacks")
     a.set_defaults(func=run_app)
 
@@ -107,7 +114,7 @@ def run_reconstruct(args: argparse.Namespace) -> int:
         folder.mkdir(parents=True, exist_ok=True)
         for i, v in enumerate(views):
             Image.fromarray(v.rgba, "RGBA").save(folder / f"{i:02d}_{Path(v.name).stem}.png")
-    model = load(args.checkpoint, device=args.device, max_views=args.max_views)
+    model = load(args.checkpoint, device=args.device, max_views=args.max_views, fast=args.fast)
     threshold = model.threshold if args.threshold is None else args.threshold
     grid = model.predict(model.model_input(views))
     occupied = int((grid > threshold).sum())
@@ -123,5 +130,5 @@ def run_app(args: argparse.Namespace) -> int:
     limits = AppLimits(max_images=args.max_images, max_pixels=int(args.max_megapixels * 1e6),
                        max_bytes=int(args.max_file_mb * 2**20))
     serve(args.checkpoint, host=args.host, port=args.port, data_root=args.data_root, limits=limits,
-          device=args.device)
+          device=args.device, fast=args.fast, compile=args.compile)
     return 0

@@ -211,22 +211,36 @@ class ResNet50Trunk(ResNetTrunk):
 
 
 class SmallCNN(FreezableTrunk):
-    """A cheap trunk for the CPU presets: stride-2 conv-BN-ReLU stages, (B, 3, H, W) -> (B, C, H/s, W/s).
+    """A cheap trunk for the CPU presets: conv-BN-ReLU stages, (B, 3, H, W) -> (B, C, H/s, W/s).
 
-    ``channels`` gives each stage's width; s = 2^len(channels).
+    ``channels`` gives each stage's width. Every stage after the first is a 3×3 convolution of
+    stride 2. The first (the stem) has stride ``stem``: 2 is a 3×3 convolution like the others; a
+    larger value is a patchify stem, a ``stem``×``stem`` convolution of stride ``stem`` (ConvNeXt's
+    stem), which never makes a full-resolution feature map. s = stem · 2^(len(channels) − 1).
+
+    Why a patchify stem for the small presets: on CPU the stride-2 stem's 64² × 32 maps made half of
+    an EVolT-small training step, nearly all of it memory-bound BatchNorm and ReLU passes
+    (``benchmarks/README.md``).
     """
 
-    def __init__(self, *, channels: Sequence[int] = (16, 32, 64, 128), frozen: bool = False):
+    def __init__(self, *, channels: Sequence[int] = (16, 32, 64, 128), stem: int = 2, frozen: bool = False):
         super().__init__()
+        if not channels:
+            raise ValueError("SmallCNN: channels must name at least one stage")
+        if stem < 2:
+            raise ValueError(f"SmallCNN: stem stride must be >= 2, found {stem}")
         layers: list[nn.Module] = []
         c_in = 3
-        for c in channels:
-            layers += [nn.Conv2d(c_in, c, 3, stride=2, padding=1, bias=False), nn.BatchNorm2d(c),
-                       nn.ReLU(inplace=True)]
+        for i, c in enumerate(channels):
+            if i == 0 and stem > 2:
+                conv = nn.Conv2d(c_in, c, stem, stride=stem, bias=False)
+            else:
+                conv = nn.Conv2d(c_in, c, 3, stride=2, padding=1, bias=False)
+            layers += [conv, nn.BatchNorm2d(c), nn.ReLU(inplace=True)]
             c_in = c
         self.features = nn.Sequential(*layers)
         self.out_channels = c_in
-        self.stride = 2 ** len(channels)
+        self.stride = stem * 2 ** (len(channels) - 1)
         if frozen:
             self.freeze()
 

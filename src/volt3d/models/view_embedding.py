@@ -51,7 +51,7 @@ class TrunkEmbedding(nn.Module):
         return self.proj(f).view(B, M, -1)
 
 
-def build_trunk(name: str, *, small_channels: tuple[int, ...] = (32, 64, 128, 256),
+def build_trunk(name: str, *, small_channels: tuple[int, ...] = (32, 64, 128, 256), small_stem: int = 2,
                 weights: str | Path | None = None, freeze: bool = False) -> nn.Module:
     """The 2D trunk by name: ``small_cnn``, ``vgg16`` or ``vgg16_bn`` (all 13 conv layers, up to pool5).
 
@@ -61,7 +61,7 @@ def build_trunk(name: str, *, small_channels: tuple[int, ...] = (32, 64, 128, 25
     if name == "small_cnn":
         if weights is not None:
             raise ValueError("backbone 'small_cnn' has no pretrained weights; backbone_weights must be None")
-        trunk: nn.Module = SmallCNN(channels=small_channels)
+        trunk: nn.Module = SmallCNN(channels=small_channels, stem=small_stem)
     elif name in ("vgg16", "vgg16_bn"):
         trunk = VGG16Trunk(batch_norm=name == "vgg16_bn")
         if weights is not None:

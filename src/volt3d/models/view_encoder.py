@@ -25,13 +25,15 @@ def attention(q: torch.Tensor, k: torch.Tensor, v: torch.Tensor, *, dropout_p: f
     """Attn(Q, K, V) = softmax(Q K^T / sqrt(d_k)) V (Eq. 8), per head.
 
     q: (B, H, N, d_k), k and v: (B, H, M, d_k) -> (B, H, N, d_k); with ``need_weights`` also the
-    scores S (B, H, N, M) before dropout, whose rows sum to 1. Without it the fused kernel
-    ``F.scaled_dot_product_attention`` runs and no (N, M) matrix is kept for backward.
+    scores S (B, H, N, M) before dropout, whose rows sum to 1.
+
+    Written out as two batched matmuls rather than ``F.scaled_dot_product_attention``: with N ≤ 64
+    volume queries and M ≤ a few dozen views the (N, M) matrix is tiny, and on CPU the flash kernel's
+    backward took 5-7x as long as this (``benchmarks/README.md``, profile of a training step).
     """
-    if not need_weights:
-        return F.scaled_dot_product_attention(q, k, v, dropout_p=dropout_p), None
-    scores = torch.softmax((q @ k.transpose(-2, -1)) / math.sqrt(q.shape[-1]), dim=-1)
-    return F.dropout(scores, p=dropout_p, training=dropout_p > 0) @ v, scores
+    scores = torch.softmax((q @ k.transpose(-2, -1)) * (1.0 / math.sqrt(q.shape[-1])), dim=-1)
+    out = F.dropout(scores, p=dropout_p, training=dropout_p > 0) @ v
+    return out, (scores if need_weights else None)
 
 
 class MultiHeadAttention(nn.Module):

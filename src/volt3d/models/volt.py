@@ -37,7 +37,8 @@ class VoltConfig:
     backbone: str = "vgg16"  # small_cnn | vgg16 | vgg16_bn | pix2vox_a (VolT+)
     backbone_weights: str | None = None  # local torchvision state-dict file for the VGG trunk
     freeze_backbone: bool = False
-    small_channels: tuple[int, ...] = (32, 64, 128, 256)  # widths of the small CNN's stride-2 stages
+    small_channels: tuple[int, ...] = (32, 64, 128, 256)  # widths of the small CNN's stages
+    small_stem: int = 2  # stride of the small CNN's first stage (> 2: a patchify stem)
     pix2vox_preset: str = "paper"  # size of VolT+'s Pix2Vox-A 2D-CNN + 3D-DCNN: paper | small
     embed_pool: int = 1  # p: trunk features average-pooled to p×p before the projection to d
     volume_pool: int = 8  # VolT+: Pix2Vox feature volume average-pooled to p³ before the projection
@@ -58,8 +59,15 @@ def paper(**fields) -> VoltConfig:
 
 
 def small(**fields) -> VoltConfig:
-    """A VolT that trains on a 2-core CPU: 128² input, small CNN, d = 128, L = 4 / 2, N = 64 of 8³."""
-    base = dict(input_size=128, backbone="small_cnn", pix2vox_preset="small", embed_pool=2, d=128,
+    """A VolT that trains on a 2-core CPU: 128² input, small CNN with a patchify stem (4×4, stride 4, 64
+    channels, then 128 and 256 at stride 2: an 8² map), d = 128, L = 4 / 2, N = 64 of 8³.
+
+    The stem replaced four 3×3 stride-2 stages (32, 64, 128, 256; ``small_stem=2,
+    small_channels=(32, 64, 128, 256)`` restores them) whose full-resolution maps made half of a
+    training step: 1.5× the training throughput, 24-view test IoU 0.419 against 0.431 after the same
+    1,558 demo steps (one seed each; ``benchmarks/README.md``)."""
+    base = dict(input_size=128, backbone="small_cnn", small_channels=(64, 128, 256), small_stem=4,
+                pix2vox_preset="small", embed_pool=2, d=128,
                 heads=4, d_ff=512, enc_layers=4, dec_layers=2, num_queries=64, dropout=0.0)
     return VoltConfig(**{**base, **fields})
 
@@ -99,8 +107,8 @@ def build_volt(cfg: VoltConfig, *, name: str = "volt") -> VolT:
                                                 pool=cfg.volume_pool, weights=cfg.backbone_weights,
                                                 freeze=cfg.freeze_backbone)
     else:
-        trunk = build_trunk(cfg.backbone, small_channels=cfg.small_channels, weights=cfg.backbone_weights,
-                            freeze=cfg.freeze_backbone)
+        trunk = build_trunk(cfg.backbone, small_channels=cfg.small_channels, small_stem=cfg.small_stem,
+                            weights=cfg.backbone_weights, freeze=cfg.freeze_backbone)
         embedding = TrunkEmbedding(trunk=trunk, d=cfg.d, pool=cfg.embed_pool)
     return VolT(
         embedding=embedding,

@@ -216,7 +216,9 @@ class Refiner(nn.Module):
 
     def residual(self, coarse_logits: torch.Tensor) -> torch.Tensor:
         """The refiner's own (pre-sigmoid) output r: (B, 32, 32, 32) -> (B, 32, 32, 32)."""
-        x32 = torch.sigmoid(coarse_logits).unsqueeze(1)
+        # The fused logits are float32 (fuse_logits); the convolutions read their weights' dtype (bf16 on
+        # the fast inference path, where weights are cast once instead of autocast on every call).
+        x32 = torch.sigmoid(coarse_logits).unsqueeze(1).to(self.down[0][0].weight.dtype)
         x16 = self.down[0](x32).contiguous(memory_format=torch.channels_last_3d)
         x8 = self.down[1](x16)
         x4 = self.down[2](x8)
