@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import contextlib
 import json
+import shutil
 
 import numpy as np
 import pytest
@@ -130,3 +131,11 @@ def test_reconstructor_fast_and_plain_agree(sample_root, tmp_path):
     a, b = fast.reconstruct(images), plain.reconstruct(images)
     assert a.shape == b.shape == (32, 32, 32) and a.dtype == b.dtype == np.float32
     assert np.abs(a - b).max() < 0.05
+
+
+def test_compile_only_where_it_pays():
+    cpu = torch.device("cpu")
+    assert engine.should_compile(None, 10, cpu) is False  # a short run: the compilation would not pay
+    assert engine.should_compile(True, 10, cpu) is True and engine.should_compile(False, 10**6, cpu) is False
+    long_run = engine.should_compile(None, engine.COMPILE_MIN_STEPS, cpu)
+    assert long_run == any(shutil.which(c) for c in ("g++", "clang++", "c++"))
