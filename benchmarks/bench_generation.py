@@ -74,7 +74,7 @@ def stage_times(objects_per_category: int = 2) -> dict[str, float]:
 def quality(per_category: int, seed: int = 1) -> dict[str, dict[str, float]]:
     """Per category, over ``per_category`` objects and all 24 views: the R2N2 silhouette IoU of the
     voxels against the render alpha (``volt3d.data.camera.voxel_silhouette``, the protocol of the
-    real-data test) and the render statistics of ``/work/shared/data/README.md``."""
+    real-data test) and the render statistics of ``../shared/data/README.md``."""
     from scipy import ndimage
 
     from volt3d.data.camera import silhouette_iou, voxel_silhouette

@@ -235,7 +235,7 @@ def test_registration_is_exact_on_a_fine_grid():
 
 
 def test_render_statistics_in_the_real_range(dataset):
-    """Figures of /work/shared/data/README.md (13 real objects): bbox side 93 px (73-110), coverage
+    """Figures of ../shared/data/README.md (13 real objects): bbox side 93 px (73-110), coverage
     0.16 (0.05-0.24), partial-alpha fraction 0.21 (0.10-0.38), mean grey 132 (81-189)."""
     per_object = []
     for tax, mid in _objects(dataset):

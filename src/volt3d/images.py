@@ -1,7 +1,7 @@
 """Users' own pictures → RGBA views framed as the ShapeNet-R2N2 renders are.
 
 The models were trained on 137×137 RGBA renders with a transparent background in which the
-object's longest side spans about 93 px (mean over real objects; ``/work/shared/data/README.md``
+object's longest side spans about 93 px (mean over real objects; ``../shared/data/README.md``
 beside the checkout). A photo is turned into such a view in four steps:
 
 1. **Read** (:func:`open_image`): any PIL format (PNG 8/16-bit, palette, L/LA/RGB/RGBA, JPEG,

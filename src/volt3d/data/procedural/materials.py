@@ -1,6 +1,6 @@
 """Flat per-part materials in the look of the R2N2 renders.
 
-Measured on real renders (``/work/shared/data/README.md``): mean grey level of object pixels 132
+Measured on real renders (``../shared/data/README.md``): mean grey level of object pixels 132
 with objects from 81 to 189 (dark and light materials both common), and about a fifth of object
 pixels clearly coloured. So a palette is mostly greys of widely varying brightness, sometimes a
 flat colour for the main material, and fixed roles (dark rubber or glass, light metal) for the parts
