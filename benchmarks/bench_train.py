@@ -180,6 +180,19 @@ def cpu_name() -> str:
     return platform.processor() or platform.machine()
 
 
+def policy_table(rows: dict[str, dict], key: str) -> list[str]:
+    """Markdown rows: idle and loaded ``key`` per thread policy, and their ratio."""
+    lines = ["| thread policy | idle obj/s | loaded obj/s | loaded / idle |", "|---|---|---|---|"]
+    for policy, r in rows.items():
+        error = r["idle"].get("error") or r["loaded"].get("error")
+        if error:
+            lines.append(f"| {policy} | error: {error} |||")
+            continue
+        i, ld = r["idle"][key], r["loaded"][key]
+        lines.append(f"| {policy} | {i:.1f} | {ld:.1f} | {100 * ld / i:.0f} % |")
+    return lines
+
+
 def write_markdown(res: dict, path: Path) -> None:
     peak = res["bf16_matmul_gflop_per_s"]
     lines = [f"Machine: {res['machine']}. Load average at start / end: {res['loadavg_start']} / "
@@ -212,25 +225,11 @@ def write_markdown(res: dict, path: Path) -> None:
     if res.get("e2e"):
         lines += ["", f"End to end: `volt3d train` of EVolT-small on `{res['e2e_root']}` (batch 16 × 8 "
                   "views, 2 loader workers, decoded PNGs; objects/s over steps 40-160), idle and beside the "
-                  "same competing process:", "",
-                  "| thread policy | idle obj/s | loaded obj/s | loaded / idle |", "|---|---|---|---|"]
-        for policy, r in res["e2e"].items():
-            if "error" in r["idle"] or "error" in r["loaded"]:
-                lines.append(f"| {policy} | error: {r['idle'].get('error') or r['loaded'].get('error')} |||")
-                continue
-            i, ld = r["idle"]["objects_per_s"], r["loaded"]["objects_per_s"]
-            lines.append(f"| {policy} | {i:.1f} | {ld:.1f} | {100 * ld / i:.0f} % |")
+                  "same competing process:", "", *policy_table(res["e2e"], "objects_per_s")]
     if res.get("policies"):
         lines += ["", "EVolT-small, fast path, idle and beside one CPU-bound process (a single-threaded "
-                  "numpy matmul loop):", "", "| thread policy | idle obj/s | loaded obj/s | loaded / idle |",
-                  "|---|---|---|---|"]
-        for policy, r in res["policies"].items():
-            if "error" in r["idle"] or "error" in r["loaded"]:
-                lines.append(f"| {policy} | error ||")
-                continue
-            i, ld = r["idle"]["median_objects_per_s"], r["loaded"]["median_objects_per_s"]
-            lines.append(f"| {policy} | {i:.1f} | {ld:.1f} | {100 * ld / i:.0f} % |")
-        lines.append("\n(medians: under load the best step is luck, the median is what a run gets)")
+                  "numpy matmul loop):", "", *policy_table(res["policies"], "median_objects_per_s"),
+                  "\n(medians: under load the best step is luck, the median is what a run gets)"]
     path.write_text("\n".join(lines) + "\n")
 
 
