@@ -4,6 +4,7 @@ patchify stem of the small CNN, bf16 + channels-last training against fp32, and 
 from __future__ import annotations
 
 import contextlib
+import copy
 import json
 import shutil
 
@@ -139,3 +140,24 @@ def test_compile_only_where_it_pays():
     assert engine.should_compile(True, 10, cpu) is True and engine.should_compile(False, 10**6, cpu) is False
     long_run = engine.should_compile(None, engine.COMPILE_MIN_STEPS, cpu)
     assert long_run == any(shutil.which(c) for c in ("g++", "clang++", "c++"))
+
+
+def test_conv_bn_relu_fusion_keeps_the_function():
+    """Conv → BN → ReLU and Conv → ReLU become one fused op each; in fp32 the output is unchanged."""
+    from volt3d.fast import fuse_conv_relu
+
+    torch.manual_seed(0)
+    bn = torch.nn.BatchNorm2d(8)
+    bn.running_mean.uniform_(-1, 1), bn.running_var.uniform_(0.5, 2), bn.weight.data.uniform_(0.5, 2)
+    net = torch.nn.Sequential(torch.nn.Conv2d(3, 8, 3, padding=1, bias=False), bn, torch.nn.ReLU(),
+                              torch.nn.Conv2d(8, 4, 3, stride=2, padding=1), torch.nn.ReLU(),
+                              torch.nn.Conv2d(4, 4, 1)).eval()  # the last conv has no ReLU: left alone
+    x = torch.randn(2, 3, 16, 16).contiguous(memory_format=torch.channels_last)
+    with torch.no_grad():
+        ref = net(x)
+        fused = copy.deepcopy(net)
+        if not torch.backends.mkldnn.is_available():
+            pytest.skip("no oneDNN in this torch build: nothing is fused")
+        assert fuse_conv_relu(fused) == 2
+        assert isinstance(fused[1], torch.nn.Identity) and isinstance(fused[5], torch.nn.Conv2d)
+        torch.testing.assert_close(fused(x), ref, atol=1e-4, rtol=1e-4)

@@ -70,9 +70,11 @@ class ConvReLU(nn.Module):
         w = conv.weight.detach().float()
         b = conv.bias.detach().float() if conv.bias is not None else torch.zeros(w.shape[0])
         if bn is not None:
-            scale = bn.weight.detach().float() / torch.sqrt(bn.running_var.float() + bn.eps)
+            gamma = bn.weight.detach().float() if bn.weight is not None else torch.ones(w.shape[0])
+            beta = bn.bias.detach().float() if bn.bias is not None else torch.zeros(w.shape[0])
+            scale = gamma / torch.sqrt(bn.running_var.float() + bn.eps)
             w = w * scale[:, None, None, None]
-            b = (b - bn.running_mean.float()) * scale + bn.bias.detach().float()
+            b = (b - bn.running_mean.float()) * scale + beta
         dtype = conv.weight.dtype
         self.weight = nn.Parameter(w.to(dtype).contiguous(memory_format=torch.channels_last),
                                    requires_grad=False)
@@ -91,7 +93,7 @@ def fuse_conv_relu(model: nn.Module) -> int:
     :class:`ConvReLU` (the BatchNorm and ReLU become ``nn.Identity``, so module indices and state-dict
     keys of the rest stay put); returns how many. Only where oneDNN's fused op exists and the
     convolution pads with zeros by a fixed amount."""
-    if not hasattr(torch.ops.mkldnn, "_convolution_pointwise"):
+    if not (torch.backends.mkldnn.is_available() and hasattr(torch.ops.mkldnn, "_convolution_pointwise")):
         return 0
     n = 0
     for seq in [m for m in model.modules() if isinstance(m, nn.Sequential)]:
@@ -101,6 +103,8 @@ def fuse_conv_relu(model: nn.Module) -> int:
                     or isinstance(conv.padding, str):
                 continue
             bn = layers[i + 1] if i + 1 < len(layers) and isinstance(layers[i + 1], nn.BatchNorm2d) else None
+            if bn is not None and bn.running_var is None:  # batch statistics at inference: nothing to fold
+                continue
             j = i + 1 + (bn is not None)
             if j < len(layers) and isinstance(layers[j], nn.ReLU):
                 seq[i] = ConvReLU(conv, bn)
