@@ -4,18 +4,19 @@ Measured on the 2-core development machine (``benchmarks/README.md``, thread-pol
 
 - **Intra-op threads follow the load.** torch's CPU build runs its intra-op threads on GNU OpenMP;
   each parallel region ends at a barrier. On an idle machine two threads are fastest. Beside another
-  CPU-bound process a thread is often descheduled, its partner waits at the barrier, and two threads
-  trained EVolT-small at 15 % of their idle speed (``OMP_WAIT_POLICY=PASSIVE``, which stops the
-  spinning, recovered only 38 % and cost 30 % when idle); one thread kept 55 %. So
+  CPU-bound process a thread is often descheduled and its partner waits at the barrier: two threads
+  kept 18 % of their idle training speed (``OMP_WAIT_POLICY=PASSIVE``, which stops the spinning, kept
+  47 % but cost 35 % when idle); one thread kept 96 % of its own, lower, idle speed. So
   :class:`ThreadGovernor` measures, every few seconds, how much CPU *other* processes use and sets
-  threads = cores − (cores others keep busy), at least one. ``--threads N`` fixes N instead.
+  threads = cores − (cores others keep busy), at least one: 51 % of the idle speed under that load
+  for a training step, 61-64 % end to end. ``--threads N`` fixes N instead.
 - **DataLoader workers run at idle priority** (``SCHED_IDLE``, niced; :func:`loader_worker_init`),
   one torch thread each (PyTorch's own setting in workers). They use the cycles the training threads
   leave (Python between kernels, the optimiser's serial parts) instead of preempting one of them and
   stalling the other at a barrier: two normal-priority workers beside two training threads were
-  slower than loading in the main process (68 vs 92 objects/s); at idle priority they beat it.
-  Their CPU time is counted as "nice" by the kernel, so the governor does not mistake them for
-  competing load.
+  slower than loading in the main process (68 vs 92 objects/s); at idle priority they matched it
+  while keeping the loading off the critical path (112 with compile). Their CPU time is counted as
+  "nice" by the kernel, so the governor does not mistake them for competing load.
 """
 
 from __future__ import annotations
