@@ -64,8 +64,8 @@ def small(**fields) -> VoltConfig:
 
     The stem replaced four 3×3 stride-2 stages (32, 64, 128, 256; ``small_stem=2,
     small_channels=(32, 64, 128, 256)`` restores them) whose full-resolution maps made half of a
-    training step: 1.5× the training throughput, 24-view test IoU 0.419 against 0.431 after the same
-    1,558 demo steps (one seed each; ``benchmarks/README.md``)."""
+    training step: 1.5× the training throughput at the same accuracy per step (24-view test IoU 0.422
+    against 0.424, mean of two seeds after the same 1,558 demo steps; ``docs/models.md``)."""
     base = dict(input_size=128, backbone="small_cnn", small_channels=(64, 128, 256), small_stem=4,
                 pix2vox_preset="small", embed_pool=2, d=128,
                 heads=4, d_ff=512, enc_layers=4, dec_layers=2, num_queries=64, dropout=0.0)
