@@ -9,10 +9,11 @@ the fp32 time, and the 3D baselines get the same treatment so that comparisons s
     fast = FastInference(model)            # eval mode, bf16 weights, channels-last; a new module
     logits = fast(images)                  # images float32 (B, M, 3, S, S) -> float32 logits
 
-Numerics: bf16 has an 8-bit mantissa, so probabilities move by about 1e-2 against fp32; the
-reconstruction (occupancy above the threshold) agrees on all but a few boundary voxels
-(``tests/test_fast.py`` measures it). Use ``FastInference(model, dtype=torch.float32)`` or the plain
-model where bit-level agreement with fp32 evaluation matters.
+Numerics: bf16 has an 8-bit mantissa. At 24 views the paper presets' probabilities moved by at most
+0.011 against fp32 and at most 0.1 % of voxels changed side of the threshold, except Pix2Vox++/A
+(0.24 and 0.33 %; ``benchmarks/README.md``, inference table; ``tests/test_fast.py`` checks every
+model). Folding BatchNorm into the kernels also rounds differently, so where agreement with fp32
+evaluation matters use the plain model (``volt3d reconstruct --no-fast``).
 """
 
 from __future__ import annotations
