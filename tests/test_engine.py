@@ -270,3 +270,38 @@ def test_config_layers_file_then_overrides(tmp_path):
         load_train_config(None, None, ["lrr=1"])
     with pytest.raises(ValueError, match="n_views_range"):
         load_train_config(None, None, ["n_views_range=[5,2]"])
+
+
+def test_validation_every_k_steps_gives_a_learning_curve(data, tmp_path):
+    """val_every_steps validates (and checkpoints) mid-epoch, keeps training afterwards, and the best
+    checkpoint is the step with the highest val IoU."""
+    run = engine.train(config(data, tmp_path / "v", max_steps=7, epochs=10**6, val_every=10**6,
+                              val_every_steps=3))
+    records = [json.loads(x) for x in (run / "metrics.jsonl").read_text().splitlines()]
+    vals = [r for r in records if r.get("split") == "val"]
+    assert [r["step"] for r in vals] == [3, 6, 7]  # every 3 steps, and after the last one
+    assert [r["step"] for r in records if "loss" in r] == list(range(1, 8))  # training went on after each
+    best = max(vals, key=lambda r: r["val_iou_best_threshold"])
+    meta = json.loads((run / "checkpoints" / "best" / "meta.json").read_text())
+    assert meta["step"] == best["step"]
+    with pytest.raises(ValueError, match="val_every_steps"):
+        config(data, tmp_path / "bad", val_every_steps=0)
+
+
+def test_lr_scale_multiplies_the_lr_of_named_parts(data, tmp_path):
+    """lr_scale: the longest matching name prefix sets a part's LR multiplier; the rest keep 1."""
+    from volt3d.models import create_model
+
+    model = create_model("evolt", "small", **TINY)
+    cfg = config(data, tmp_path / "s", lr_scale={"decoder": 2.0, "decoder.queries": 5.0, "head": 3.0})
+    opt = engine.build_optimizer(model, cfg)
+    scale_of = {id(p): g["lr_scale"] for g in opt.param_groups for p in g["params"]}
+    for name, p in model.named_parameters():
+        want = (5.0 if name == "decoder.queries" else 2.0 if name.startswith("decoder.")
+                else 3.0 if name.startswith("head.") else 1.0)
+        assert scale_of[id(p)] == want, name
+    run = engine.train(config(data, tmp_path / "r", max_steps=2, lr_scale={"head": 3.0}, warmup_steps=1,
+                              schedule="constant"))
+    state = json.loads((run / "checkpoints" / "last" / "training_state.json").read_text())
+    lrs = sorted({g["lr"] for g in state["optimizer"]["param_groups"]})
+    assert lrs == pytest.approx([3e-3, 9e-3])

@@ -171,6 +171,17 @@ def test_split_is_70_10_20_and_deterministic():
     assert [len(v) for v in gen.split_ids(ids[:3], 0, "03001627").values()] == [1, 1, 1]
 
 
+def test_sizing_by_the_training_split():
+    for n_train in (1, 2, 28, 100, 2000):
+        n = gen.per_category_for_train(n_train)
+        assert gen.split_counts(n)[0] >= n_train > gen.split_counts(n - 1)[0]
+        assert [len(v) for v in gen.split_ids([f"{i}" for i in range(n)], 0, "03001627").values()] \
+            == list(gen.split_counts(n))
+    assert gen.split_counts(2858) == (2000, 286, 572)  # the large set of docs/pretrained.md
+    with pytest.raises(ValueError, match="train objects per category"):
+        gen.per_category_for_train(0)
+
+
 def _object_ious(root: Path, tax: str, mid: str, views: int = 12) -> float:
     meta, images = _views(root, tax, mid)
     vox = read_binvox(root / "ShapeNetVox32" / tax / mid / "model.binvox")

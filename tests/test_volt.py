@@ -197,3 +197,24 @@ def test_volt_plus_loads_a_pix2vox_a_state_dict(tmp_path):
     assert all(p.requires_grad for p in emb.proj.parameters())
     model.train()
     assert not emb.encoder.training and not emb.decoder.training
+
+
+@pytest.mark.parametrize("model", ["volt", "evolt"])
+def test_pre_norm_is_an_option_with_its_own_name(model):
+    """norm_first is off in both presets (the paper's post-norm); on, every block normalises its input,
+    one final LayerNorm per stack is all it adds, and the output still ignores the view order."""
+    assert not small().norm_first and not paper().norm_first
+    kw = dict(input_size=32, small_channels=(8, 16), small_stem=2, d=32, heads=2, d_ff=64, enc_layers=2,
+              dec_layers=1, num_queries=8)
+    torch.manual_seed(0)
+    post, pre = create_model(model, "small", **kw), create_model(model, "small", norm_first=True, **kw)
+    extra = set(pre.state_dict()) - set(post.state_dict())
+    assert extra == {f"{s}.final_norm.{p}" for s in ("encoder", "decoder") for p in ("weight", "bias")}
+    assert not set(post.state_dict()) - set(pre.state_dict())
+    x = torch.randn(2, 3, 3, 32, 32)
+    pre.eval()
+    out = pre(x)
+    torch.testing.assert_close(out, pre(x[:, [2, 0, 1]]), atol=1e-4, rtol=1e-4)
+    pre.load_state_dict({**pre.state_dict(), **post.state_dict()})
+    post.eval()
+    assert not torch.allclose(out, post(x), atol=1e-3)  # a different function of the same weights

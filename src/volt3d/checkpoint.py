@@ -219,9 +219,28 @@ def update_meta(path: str | Path, **changes: Any) -> dict[str, Any]:
 
 # ---- load -------------------------------------------------------------------------------------------
 
+# Models shipped inside the package, loaded by name wherever a checkpoint is taken (docs/pretrained.md).
+PRETRAINED_DIR = Path(__file__).resolve().parent / "pretrained"
+PRETRAINED = ("evolt-small",)
+
+
+def pretrained_name(path: str | Path) -> str | None:
+    """The shipped model that ``path`` names (``"evolt-small"``), unless a file or directory of that name
+    exists here, which is then what is meant; else None."""
+    text = str(path)
+    return text if text in PRETRAINED and not Path(text).exists() else None
+
+
 def resolve(path: str | Path) -> tuple[Path, Path]:
-    """``(weights file, meta file)`` of a checkpoint directory, ``.safetensors``/``.pth`` file or run
-    directory; ``FileNotFoundError`` naming what was looked for."""
+    """``(weights file, meta file)`` of a shipped model's name (:data:`PRETRAINED`), a checkpoint directory,
+    ``.safetensors``/``.pth`` file or run directory; ``FileNotFoundError`` naming what was looked for."""
+    name = pretrained_name(path)
+    if name is not None:
+        weights = PRETRAINED_DIR / f"{name}.safetensors"
+        if not weights.is_file():
+            raise FileNotFoundError(f"the pretrained model {name!r} is not in this installation "
+                                    f"({weights} is missing): reinstall volt3d with its package data")
+        return weights, weights.with_suffix(".json")
     path = Path(path)
     candidates = [path, path.with_name(path.name + ".old"), path / "checkpoints" / "best",
                   path / "checkpoints" / "last"]
@@ -231,7 +250,8 @@ def resolve(path: str | Path) -> tuple[Path, Path]:
     if path.is_file() and path.suffix in (".safetensors", ".pth", ".pt"):
         return path, path.with_suffix(".json")
     raise FileNotFoundError(f"no checkpoint at {path}: expected a directory with {WEIGHTS} and {META}, a run "
-                            "directory with checkpoints/best, or a .safetensors file with a .json beside it")
+                            "directory with checkpoints/best, a .safetensors file with a .json beside it, or "
+                            f"the name of a shipped model ({', '.join(PRETRAINED)})")
 
 
 def load_meta(path: str | Path) -> dict[str, Any]:

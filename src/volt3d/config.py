@@ -113,6 +113,7 @@ class TrainConfig:
     time_budget_minutes: float | None = None
     batch_size: int = 64
     lr: float = 1e-4
+    lr_scale: dict[str, float] = field(default_factory=dict)  # name prefix -> LR multiplier, e.g. {head: 3}
     min_lr_ratio: float = 0.01
     weight_decay: float = 0.05
     warmup_steps: int = 1000
@@ -124,6 +125,7 @@ class TrainConfig:
     n_views_range: tuple[int, int] | None = None
     val_views: int = 8
     val_every: int = 1  # epochs between validations (and checkpoints); always after the last step
+    val_every_steps: int | None = None  # also validate (and checkpoint) every this many optimiser steps
     val_max_objects: int | None = None
     thresholds: tuple[float, ...] = (0.2, 0.3, 0.4, 0.5)
     bf16: bool = True  # bf16 autocast (ignored, with a warning, where the device has no native bf16)
@@ -150,6 +152,9 @@ class TrainConfig:
             if not 1 <= lo <= hi:
                 raise ValueError(f"config key 'n_views_range': expected [lo, hi] with 1 <= lo <= hi, "
                                  f"found {self.n_views_range}")
+        if self.val_every_steps is not None and self.val_every_steps < 1:
+            raise ValueError(f"config key 'val_every_steps': expected >= 1 or None, "
+                             f"found {self.val_every_steps}")
         if self.threads is not None and self.threads < 1:
             raise ValueError(f"config key 'threads': expected >= 1 or None, found {self.threads}")
         for key in ("batch_size", "grad_accum", "n_views", "val_views", "val_every", "epochs",
@@ -174,7 +179,7 @@ def train_config(preset: str = "small") -> TrainConfig:
     raise KeyError(f"unknown training preset {preset!r}; expected 'small' or 'paper'")
 
 
-_DICT_KEYS = ("model_overrides", "preprocess")
+_DICT_KEYS = ("model_overrides", "preprocess", "lr_scale")
 
 
 def load_train_config(base: TrainConfig | None = None, config_file: str | Path | None = None,

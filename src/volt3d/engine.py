@@ -157,10 +157,25 @@ def build_optimizer(model: nn.Module, cfg: TrainConfig) -> torch.optim.AdamW:
 
     The fused implementation (one kernel for every parameter, on CPU and CUDA) where all parameters
     are floating point on such a device: the same update as the per-parameter loop, in a tenth of its
-    kernel launches (``benchmarks/README.md``)."""
-    params = [p for p in model.parameters() if p.requires_grad]
-    groups = [{"params": [p for p in params if p.ndim >= 2], "weight_decay": cfg.weight_decay},
-              {"params": [p for p in params if p.ndim < 2], "weight_decay": 0.0}]
+    kernel launches (``benchmarks/README.md``).
+
+    ``cfg.lr_scale`` maps parameter-name prefixes (``decoder``, ``head.proj``, ``embedding``) to LR
+    multipliers, the longest matching prefix winning; each group keeps its ``lr_scale``, which the
+    schedule multiplies in."""
+    named = [(n, p) for n, p in model.named_parameters() if p.requires_grad]
+    params = [p for _, p in named]
+
+    def scale(name: str) -> float:
+        hits = [k for k in cfg.lr_scale if name == k or name.startswith(k + ".")]
+        return float(cfg.lr_scale[max(hits, key=len)]) if hits else 1.0
+
+    keyed: dict[tuple[bool, float], list] = {}
+    for decay in (True, False):  # weight matrices first, as before lr_scale existed (resume order)
+        for n, p in named:
+            if (p.ndim >= 2) == decay:
+                keyed.setdefault((decay, scale(n)), []).append(p)
+    groups = [{"params": ps, "weight_decay": cfg.weight_decay if decay else 0.0, "lr_scale": sc}
+              for (decay, sc), ps in keyed.items()]
     fused = bool(params) and all(p.is_floating_point() and p.device.type in ("cpu", "cuda") for p in params)
     return torch.optim.AdamW([g for g in groups if g["params"]], lr=cfg.lr, betas=(0.9, 0.999),
                              fused=fused or None)
@@ -238,7 +253,7 @@ def train_one_epoch(model: nn.Module, loader, optimizer: torch.optim.Optimizer, 
             continue
         lr = lr_at(state)
         for group in optimizer.param_groups:
-            group["lr"] = lr
+            group["lr"] = lr * group.get("lr_scale", 1.0)
         norm = None
         if finite:
             norm = float(nn.utils.clip_grad_norm_(params, cfg.grad_clip if cfg.grad_clip else float("inf")))
@@ -445,7 +460,10 @@ def train(cfg: TrainConfig, *, resume: bool = False, command: str | Sequence[str
         out_of_time = torch.tensor(float(budget is not None and s.elapsed >= budget))
         if budget is not None and all_reduce(info, out_of_time, dist.ReduceOp.MAX) > 0:
             return "time_budget"
-        if cfg.ckpt_every_steps and s.step % cfg.ckpt_every_steps == 0:
+        if cfg.val_every_steps and s.step % cfg.val_every_steps == 0 and s.step != validated[0]:
+            validate_and_checkpoint(s)
+            net.train()
+        elif cfg.ckpt_every_steps and s.step % cfg.ckpt_every_steps == 0:
             checkpoint(s, None)
         return None
 
@@ -472,6 +490,19 @@ def train(cfg: TrainConfig, *, resume: bool = False, command: str | Sequence[str
         if info.world > 1:
             dist.barrier()
 
+    validated = [state.step]  # the step last validated: none again at a resumed run's first step
+
+    def validate_and_checkpoint(s: LoopState) -> None:
+        validated[0] = s.step
+        val = validate(model, val_loader, thresholds=cfg.thresholds, info=info, bf16=cfg.bf16,
+                       channels_last=cfg.channels_last) if val_loader is not None else None
+        if log is not None and val:
+            log({"split": "val", "step": s.step, "epoch": s.epoch, "val_iou": val,
+                 "val_iou_best_threshold": max(val.values())})
+            bar.write(f"epoch {s.epoch} step {s.step}: val IoU "
+                      + " ".join(f"{t}:{v:.4f}" for t, v in val.items()))
+        checkpoint(s, val)
+
     def done(s: LoopState) -> str | None:
         if s.epoch >= cfg.epochs:
             return "epochs"
@@ -489,14 +520,7 @@ def train(cfg: TrainConfig, *, resume: bool = False, command: str | Sequence[str
                 stop = done(state)
             if stop is None and state.epoch % cfg.val_every:
                 continue
-            val = validate(model, val_loader, thresholds=cfg.thresholds, info=info, bf16=cfg.bf16,
-                           channels_last=cfg.channels_last) if val_loader is not None else None
-            if log is not None and val:
-                log({"split": "val", "step": state.step, "epoch": state.epoch, "val_iou": val,
-                     "val_iou_best_threshold": max(val.values())})
-                bar.write(f"epoch {state.epoch} step {state.step}: val IoU "
-                          + " ".join(f"{t}:{v:.4f}" for t, v in val.items()))
-            checkpoint(state, val)
+            validate_and_checkpoint(state)
     finally:
         bar.close()
         if log is not None:

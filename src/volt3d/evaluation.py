@@ -18,7 +18,7 @@ from pathlib import Path
 import numpy as np
 
 from volt3d import metrics
-from volt3d.checkpoint import atomic_write_json, load_model, update_meta
+from volt3d.checkpoint import atomic_write_json, load_model, pretrained_name, update_meta
 from volt3d.config import apply_overrides
 from volt3d.data.r2n2 import ShapeNetR2N2, load_split, rendering_dir, rendering_names, split_items
 from volt3d.data.transforms import Preprocess, PreprocessConfig
@@ -131,7 +131,7 @@ def evaluate(checkpoint: str | Path, data_root: str | Path, split_file: str | Pa
     results = {"model": meta["model"], "checkpoint": str(checkpoint), "threshold": threshold,
                "threshold_source": source, "thresholds": list(thresholds), "val_views": val_views,
                "val_iou": val_iou, "data_root": str(data_root), "per_view": per_view}
-    if source == "val":
+    if source == "val" and pretrained_name(checkpoint) is None:  # a shipped model is never rewritten
         try:
             update_meta(checkpoint, threshold=threshold, threshold_source="val",
                         metrics={**meta.get("metrics", {}), "val_iou": val_iou, "val_views": val_views})
@@ -147,6 +147,9 @@ def evaluate(checkpoint: str | Path, data_root: str | Path, split_file: str | Pa
 
 def eval_dir(checkpoint: str | Path) -> Path:
     """Where :func:`evaluate` writes by default: ``RUN/eval`` for a checkpoint of run directory RUN."""
+    name = pretrained_name(checkpoint)
+    if name is not None:
+        return Path("runs") / "pretrained" / name / "eval"
     p = Path(checkpoint).resolve()
     if (p / "checkpoints").is_dir():
         return p / "eval"

@@ -8,11 +8,14 @@ from pathlib import Path
 
 
 def _generate(args: argparse.Namespace) -> int:
-    from volt3d.data.procedural.generate import generate_dataset
+    from volt3d.data.procedural.generate import generate_dataset, per_category_for_train
 
+    per_category = args.per_category
+    if args.train_per_category is not None:
+        per_category = per_category_for_train(args.train_per_category)
     out = generate_dataset(
         args.out,
-        per_category=args.per_category,
+        per_category=per_category,
         seed=args.seed,
         workers=args.workers,
         categories=args.categories,
@@ -62,7 +65,11 @@ def register(subparsers: argparse._SubParsersAction) -> None:
         "ShapeNet.json split. The same arguments give the same bytes; an interrupted run resumes.",
     )
     gen.add_argument("--out", type=Path, required=True, help="output root (created if needed)")
-    gen.add_argument("--per-category", type=int, required=True, metavar="N", help="objects per category")
+    size = gen.add_mutually_exclusive_group(required=True)
+    size.add_argument("--per-category", type=int, metavar="N", help="objects per category")
+    size.add_argument("--train-per-category", type=int, metavar="N",
+                      help="size the set by its training split: the fewest objects per category with N in "
+                           "train (2000 gives 2,857 per category, 37,141 in all: the ShapeNet-R2N2 scale)")
     gen.add_argument("--seed", type=int, default=0, metavar="S", help="random seed (default: 0)")
     gen.add_argument("--workers", type=int, default=1, metavar="W", help="worker processes (default: 1)")
     gen.add_argument(

@@ -299,7 +299,8 @@ def register(subparsers: argparse._SubParsersAction) -> None:
 
     p = parser("evaluate", cmd_evaluate)
     p.add_argument("--checkpoint", required=True, metavar="CKPT",
-                   help="checkpoint directory, or a run directory (its checkpoints/best)")
+                   help="checkpoint directory, run directory (its checkpoints/best), or a shipped model's "
+                        "name (evolt-small)")
     p.add_argument("--data", required=True, metavar="ROOT", help="dataset root")
     p.add_argument("--split-file", default=None, metavar="JSON", help="default ROOT/ShapeNet.json")
     p.add_argument("--views", type=_views, default=list(EVAL_VIEWS), metavar="1,2,...",
@@ -316,7 +317,8 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     p.add_argument("--quiet", action="store_true", help="no progress bars")
 
     p = parser("analyze", cmd_analyze)
-    p.add_argument("checkpoints", nargs="+", metavar="CKPT", help="checkpoints or run directories")
+    p.add_argument("checkpoints", nargs="+", metavar="CKPT",
+                   help="checkpoints, run directories or shipped model names (evolt-small)")
     p.add_argument("--data", required=True, metavar="ROOT", help="dataset root")
     p.add_argument("--out", required=True, metavar="DIR", help="output directory for the PNGs and JSON")
     p.add_argument("--split-file", default=None, metavar="JSON", help="default ROOT/ShapeNet.json")

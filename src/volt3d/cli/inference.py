@@ -24,7 +24,8 @@ preprocessed as the checkpoint's test images were. The output format follows the
 --out: .glb .obj .ply (a watertight mesh in the unit cube, +Y up), .binvox (occupancy > T),
 .npy (the (32, 32, 32) occupancy probabilities, indexed [x, y, z]).
 
-example:
+examples:
+  volt3d reconstruct photo1.jpg photo2.jpg --out chair.glb       (the shipped evolt-small)
   volt3d reconstruct --checkpoint runs/demo/evolt-small photo1.jpg photo2.jpg --out chair.glb
 """
 
@@ -33,7 +34,8 @@ Serve a web page (Gradio) on which images are uploaded, reconstructed and shown 
 with the views as the model saw them and downloads (.glb, .obj, .binvox). Runs offline:
 no analytics, no share link; files are written only to a temporary directory of its own.
 
-example:
+examples:
+  volt3d app                                                      (the shipped evolt-small)
   volt3d app --checkpoint runs/demo/evolt-small --data-root runs/demo/data
 """
 
@@ -43,8 +45,9 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     p = subparsers.add_parser("reconstruct", help="reconstruct an object from your own images",
                               description=RECONSTRUCT_HELP, formatter_class=raw)
     p.add_argument("images", nargs="+", metavar="IMG", help="images of one object (1 to --max-views)")
-    p.add_argument("--checkpoint", required=True, metavar="CKPT",
-                   help="checkpoint directory (model.safetensors + meta.json), run directory or .safetensors")
+    p.add_argument("--checkpoint", default="evolt-small", metavar="CKPT",
+                   help="checkpoint directory (model.safetensors + meta.json), run directory, .safetensors, "
+                        "or a shipped model's name (default evolt-small, see docs/pretrained.md)")
     p.add_argument("--out", required=True, metavar="OBJECT", help=f"output file: {' '.join(FORMATS)}")
     p.add_argument("--threshold", type=float, default=None, metavar="T",
                    help="occupancy threshold for meshes and .binvox (default: the checkpoint's, set on val)")
@@ -69,7 +72,8 @@ def register(subparsers: argparse._SubParsersAction) -> None:
 
     a = subparsers.add_parser("app", help="web page: upload images, see the 3D reconstruction",
                               description=APP_HELP, formatter_class=raw)
-    a.add_argument("--checkpoint", required=True, metavar="CKPT", help="checkpoint to serve")
+    a.add_argument("--checkpoint", default="evolt-small", metavar="CKPT",
+                   help="checkpoint to serve, or a shipped model's name (default evolt-small)")
     a.add_argument("--host", default="127.0.0.1",
                    help="address to listen on (default 127.0.0.1: this machine only)")
     a.add_argument("--port", type=int, default=7860, help="port (default 7860)")

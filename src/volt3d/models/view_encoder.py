@@ -100,12 +100,18 @@ class FeedForward(nn.Sequential):
 class EncoderBlock(nn.Module):
     """One post-norm view-encoder block (Eqs. 2-5), with MH-DEAtt (``diview``) or plain MHA (VolT).
 
+    ``norm_first`` is a departure from the paper, off by default: the pre-norm block
+    X^ = X + Att(Norm(X)), X' = X^ + FFN(Norm(X^)), with a final Norm after the last block
+    (:class:`ViewEncoder`); its residual path is the identity, which keeps gradients at every depth
+    (``docs/recipe.md`` measures what it changes). DiView still concatenates the raw X_0.
+
     x, x0: (B, M, d) -> (B, M, d), and the view-attention scores (B, H, M, M) if asked.
     """
 
-    def __init__(self, *, d: int, heads: int, d_ff: int, dropout: float = 0.0, diview: bool = False):
+    def __init__(self, *, d: int, heads: int, d_ff: int, dropout: float = 0.0, diview: bool = False,
+                 norm_first: bool = False):
         super().__init__()
-        self.diview = diview
+        self.diview, self.norm_first = diview, norm_first
         attn_cls = DiViewAttention if diview else MultiHeadAttention
         self.attn = attn_cls(d=d, heads=heads, dropout=dropout)
         self.norm1 = nn.LayerNorm(d)
@@ -115,6 +121,11 @@ class EncoderBlock(nn.Module):
 
     def forward(self, x: torch.Tensor, x0: torch.Tensor, need_weights: bool = False
                 ) -> tuple[torch.Tensor, torch.Tensor | None]:
+        if self.norm_first:
+            h = self.norm1(x)
+            a, scores = self.attn(h, x0 if self.diview else h, need_weights)
+            x = x + self.drop(a)
+            return x + self.drop(self.ffn(self.norm2(x))), scores
         a, scores = self.attn(x, x0 if self.diview else x, need_weights)
         x = self.norm1(x + self.drop(a))
         x = self.norm2(x + self.drop(self.ffn(x)))
@@ -128,10 +139,12 @@ class ViewEncoder(nn.Module):
     """
 
     def __init__(self, *, d: int, heads: int, d_ff: int, layers: int, dropout: float = 0.0,
-                 diview: bool = False):
+                 diview: bool = False, norm_first: bool = False):
         super().__init__()
         self.blocks = nn.ModuleList(
-            EncoderBlock(d=d, heads=heads, d_ff=d_ff, dropout=dropout, diview=diview) for _ in range(layers))
+            EncoderBlock(d=d, heads=heads, d_ff=d_ff, dropout=dropout, diview=diview, norm_first=norm_first)
+            for _ in range(layers))
+        self.final_norm = nn.LayerNorm(d) if norm_first else nn.Identity()
 
     def forward(self, x0: torch.Tensor, need_weights: bool = False
                 ) -> tuple[torch.Tensor, list[torch.Tensor]]:
@@ -140,4 +153,4 @@ class ViewEncoder(nn.Module):
             x, scores = block(x, x0, need_weights)
             if need_weights:
                 all_scores.append(scores)
-        return x, all_scores
+        return self.final_norm(x), all_scores

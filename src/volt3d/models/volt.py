@@ -51,6 +51,7 @@ class VoltConfig:
     dropout: float = 0.1
     diview: bool = False  # MH-DEAtt with DiView (EVolT) instead of plain view attention (VolT)
     occupancy_prior: float = 0.05  # initial sigmoid of every logit (head bias)
+    norm_first: bool = False  # pre-norm blocks: a departure from Eqs. 2-5 / 10-15, off in both presets
 
 
 def paper(**fields) -> VoltConfig:
@@ -113,9 +114,9 @@ def build_volt(cfg: VoltConfig, *, name: str = "volt") -> VolT:
     return VolT(
         embedding=embedding,
         encoder=ViewEncoder(d=cfg.d, heads=cfg.heads, d_ff=cfg.d_ff, layers=cfg.enc_layers,
-                            dropout=cfg.dropout, diview=cfg.diview),
+                            dropout=cfg.dropout, diview=cfg.diview, norm_first=cfg.norm_first),
         decoder=VolumeDecoder(d=cfg.d, heads=cfg.heads, d_ff=cfg.d_ff, layers=cfg.dec_layers,
-                              num_queries=cfg.num_queries, dropout=cfg.dropout),
+                              num_queries=cfg.num_queries, dropout=cfg.dropout, norm_first=cfg.norm_first),
         head=VolumeHead(d=cfg.d, num_queries=cfg.num_queries, occupancy_prior=cfg.occupancy_prior),
         input_size=cfg.input_size, name=name)
 

@@ -70,8 +70,9 @@ class DecoderBlock(nn.Module):
     y: (B, N, d), x: (B, M, d) -> (B, N, d), and the view-volume scores (B, H, N, M) if asked.
     """
 
-    def __init__(self, *, d: int, heads: int, d_ff: int, dropout: float = 0.0):
+    def __init__(self, *, d: int, heads: int, d_ff: int, dropout: float = 0.0, norm_first: bool = False):
         super().__init__()
+        self.norm_first = norm_first  # the pre-norm departure of view_encoder.EncoderBlock, off by default
         self.vol_attn = MultiHeadAttention(d=d, heads=heads, dropout=dropout)
         self.norm1 = nn.LayerNorm(d)
         self.view_vol_attn = MultiHeadAttention(d=d, heads=heads, dropout=dropout)
@@ -82,6 +83,12 @@ class DecoderBlock(nn.Module):
 
     def forward(self, y: torch.Tensor, x: torch.Tensor, need_weights: bool = False
                 ) -> tuple[torch.Tensor, torch.Tensor | None]:
+        if self.norm_first:
+            h = self.norm1(y)
+            y = y + self.drop(self.vol_attn(h, h)[0])
+            a, scores = self.view_vol_attn(self.norm2(y), x, need_weights)
+            y = y + self.drop(a)
+            return y + self.drop(self.ffn(self.norm3(y))), scores
         y = self.norm1(y + self.drop(self.vol_attn(y, y)[0]))
         a, scores = self.view_vol_attn(y, x, need_weights)
         y = self.norm2(y + self.drop(a))
@@ -95,13 +102,16 @@ class VolumeDecoder(nn.Module):
     x: (B, M, d) -> Y_L (B, N, d), and the L view-volume score tensors (B, H, N, M) if asked.
     """
 
-    def __init__(self, *, d: int, heads: int, d_ff: int, layers: int, num_queries: int, dropout: float = 0.0):
+    def __init__(self, *, d: int, heads: int, d_ff: int, layers: int, num_queries: int, dropout: float = 0.0,
+                 norm_first: bool = False):
         super().__init__()
         g = grid_side(num_queries)
         self.queries = nn.Parameter(torch.randn(num_queries, d) * 0.02)
         self.register_buffer("pos", sinusoidal_grid_encoding(g, d), persistent=False)
         self.blocks = nn.ModuleList(
-            DecoderBlock(d=d, heads=heads, d_ff=d_ff, dropout=dropout) for _ in range(layers))
+            DecoderBlock(d=d, heads=heads, d_ff=d_ff, dropout=dropout, norm_first=norm_first)
+            for _ in range(layers))
+        self.final_norm = nn.LayerNorm(d) if norm_first else nn.Identity()
 
     def forward(self, x: torch.Tensor, need_weights: bool = False) -> tuple[torch.Tensor, list[torch.Tensor]]:
         y = (self.queries + self.pos).expand(x.shape[0], -1, -1)
@@ -110,7 +120,7 @@ class VolumeDecoder(nn.Module):
             y, scores = block(y, x, need_weights)
             if need_weights:
                 all_scores.append(scores)
-        return y, all_scores
+        return self.final_norm(y), all_scores
 
 
 class VolumeHead(nn.Module):

@@ -31,16 +31,18 @@ def _grids(root: Path, entries: list[dict], split: str) -> tuple[list[str], np.n
     return [t for t, _ in items], grids
 
 
-def prior_baselines(data_root: str | Path, thresholds: tuple[float, ...] = PRIOR_THRESHOLDS
-                    ) -> dict[str, Any]:
+def prior_baselines(data_root: str | Path, thresholds: tuple[float, ...] = PRIOR_THRESHOLDS,
+                    split_file: str | Path | None = None) -> dict[str, Any]:
     """{"global" | "category": {"threshold", "val_iou", "iou" (test, sample-weighted), "iou_class_mean",
-    "per_category": {taxonomy_id: iou}}} for the R2N2-layout root ``data_root`` and its ``ShapeNet.json``."""
+    "per_category": {taxonomy_id: iou}}} for the R2N2-layout root ``data_root`` and its ``ShapeNet.json``
+    (or ``split_file``: the means come from its train objects, the threshold from its val objects)."""
     root = Path(data_root)
-    entries = load_split(root / "ShapeNet.json")
+    split_file = Path(split_file) if split_file is not None else root / "ShapeNet.json"
+    entries = load_split(split_file)
     grids = {s: _grids(root, entries, s) for s in ("train", "val", "test")}
     tax_train, train = grids["train"]
     if train is None or grids["val"][1] is None or grids["test"][1] is None:
-        raise ValueError(f"{root / 'ShapeNet.json'}: the priors need train, val and test objects")
+        raise ValueError(f"{split_file}: the priors need train, val and test objects")
     ids = np.asarray(tax_train)
     overall = train.mean(0)
     means = {"global": {}, "category": {t: train[ids == t].mean(0) for t in set(ids)}}

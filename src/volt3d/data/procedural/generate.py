@@ -117,15 +117,31 @@ def split_ids(ids: Sequence[str], seed: int, taxonomy_id: str) -> dict[str, list
     """Deterministic 70/10/20 train/val/test split of one category's ids (each non-empty from 3 ids)."""
     n = len(ids)
     perm = np.random.default_rng([seed, int(taxonomy_id), 7]).permutation(n)
-    n_test = max(round(SPLIT[2] * n), 1 if n >= 2 else 0)
-    n_val = max(round(SPLIT[1] * n), 1 if n >= 3 else 0)
-    n_train = n - n_test - n_val
+    n_train, n_val, _ = split_counts(n)
     shuffled = [ids[i] for i in perm]
     return {
         "train": sorted(shuffled[:n_train]),
         "val": sorted(shuffled[n_train : n_train + n_val]),
         "test": sorted(shuffled[n_train + n_val :]),
     }
+
+
+def split_counts(n: int) -> tuple[int, int, int]:
+    """(train, val, test) sizes that :func:`split_ids` gives a category of ``n`` objects."""
+    n_test = max(round(SPLIT[2] * n), 1 if n >= 2 else 0)
+    n_val = max(round(SPLIT[1] * n), 1 if n >= 3 else 0)
+    return n - n_test - n_val, n_val, n_test
+
+
+def per_category_for_train(n_train: int) -> int:
+    """The fewest objects per category whose 70/10/20 split holds at least ``n_train`` training objects
+    (2,857 for 2,000: the R2N2 proportions, ShapeNet.json being 70/10/20 per category as well)."""
+    if int(n_train) < 1:
+        raise ValueError(f"train objects per category must be >= 1, found {n_train}")
+    n = max(1, int(n_train / SPLIT[0]) - 2)
+    while split_counts(n)[0] < n_train:
+        n += 1
+    return n
 
 
 _WORKER_RENDERER = None
