@@ -133,7 +133,8 @@ def main() -> int:
     text = [
         "# Data scaling: EVolT-small at equal steps",
         "",
-        "Made by `python experiments/data_scaling.py` (`runs/scaling/scaling.json` has each run's curve and",
+        "Made by `python experiments/data_scaling.py` (`runs/scaling/scaling.json`, copied to",
+        "`results/issue11/`, has each run's curve and",
         f"command). {args.steps:,} steps of batch 16 each, recipe "
         + ", ".join(f"{k}={v}" for k, v in recipe.items() if k != "model")
         + " (docs/recipe.md). Test: a balanced subset of the large set's test split "

@@ -60,14 +60,17 @@ def cmd_train(args) -> int:
     from volt3d.engine import train
 
     split = subset_split(args.data, args.run.parent / "split-val30.json", train=None, val=30, test=0)
-    recipe = {**chosen_recipe(args.sweep), **{k: v for k, v in (("lr", args.lr),) if v is not None}}
+    recipe = {
+        **chosen_recipe(args.sweep),  # the one recipe, for VolT too
+        **{k: v for k, v in (("lr", args.lr),) if v is not None},
+    }
     cfg = load_train_config(
         None,
         None,
         {
             **BASE,
             **recipe,
-            "model": "evolt",
+            "model": args.model,
             "data_root": str(args.data),
             "split_file": str(split),
             "out_dir": str(args.run),
@@ -163,6 +166,13 @@ def _curve_png(curve: list, path: Path, refs: dict[str, float]) -> None:
     plt.close(fig)
 
 
+def _rel(path: Path) -> str:
+    try:
+        return str(Path(path).resolve().relative_to(ROOT))
+    except ValueError:
+        return str(path)
+
+
 def write_doc(record: dict, run: Path, doc: Path, png: Path) -> None:
     ev, pri = record["evaluations"], record["priors"]
     sub = ev["subset"]
@@ -174,7 +184,8 @@ def write_doc(record: dict, run: Path, doc: Path, png: Path) -> None:
     names = {c: d["name"] for c, d in sub["per_view"]["24"]["per_category"].items()}
     lines = ["# The long run: EVolT-small on the large procedural set", ""]
     lines += [
-        f"Made by `python experiments/long_run.py train` then `... report` (`{run}/long_run.json` holds",
+        f"Made by `python experiments/long_run.py train` then `... report` (`{_rel(run)}/long_run.json`,",
+        "copied to `results/issue11/`, holds",
         "the commands, the machine and every figure below). Recipe: "
         + ", ".join(f"{k}={v}" for k, v in record["recipe"].items() if k != "model")
         + f"; the rest as `experiments/common.py` BASE. {record['steps']:,} steps of batch 16, validation "
@@ -265,7 +276,10 @@ def main() -> int:
     p.add_argument("--data", type=Path, default=DEFAULT_DATA)
     p.add_argument("--run", type=Path, default=ROOT / "runs" / "long" / "evolt-small")
     p.add_argument("--sweep", type=Path, default=ROOT / "runs" / "sweep" / "sweep.json")
-    p.add_argument("--steps", type=int, default=25_000)
+    p.add_argument(
+        "--model", default="evolt", choices=("evolt", "volt"), help="train: the model (recipe: its own)"
+    )
+    p.add_argument("--steps", type=int, default=30_000)
     p.add_argument("--val-every", type=int, default=1000)
     p.add_argument("--lr", type=float, default=None)
     p.add_argument("--seed", type=int, default=0)

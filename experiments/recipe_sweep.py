@@ -162,19 +162,44 @@ def plan(record: dict, stage: int) -> list[tuple[str, dict]]:
             out.append((model, dict(model=model, lr=lr, warmup_steps=250)))
         elif stage == 3:
             out.append((model, dict(model=model, lr=lr, warmup_steps=50, batch_size=32)))
-            out.append((model, dict(model=model, lr=lr, warmup_steps=50, batch_size=8)))
         elif stage == 4:
             out.append((model, dict(model=model, lr=lr, warmup_steps=50, loss="bce")))
+        elif stage == 5 and model == "volt":  # ablations of VolT at its best recipe of stages 1-4
+            base = best_recipe(record, model)
+            out.append((model, {**base, **ABLATIONS["pre-norm"]}))
+            # pre-norm again at the LR where the paper's post-norm VolT stayed at the mean shape
+            out.append((model, {**base, "lr": max(LRS), **ABLATIONS["pre-norm"]}))
+            for key, extra in ABLATIONS.items():
+                if key != "pre-norm":
+                    out.append((model, {**base, **extra}))
     return out
 
 
+# Departures from the paper's VolT, each a named option (docs/recipe.md says what each buys).
+ABLATIONS = {
+    "pre-norm": {"model_overrides": {"norm_first": True}},
+    "4 pooled cells per view": {"model_overrides": {"embed_pool": 4}},
+    "decoder and head LR x3": {"lr_scale": {"decoder": 3.0, "head": 3.0}},
+}
+
+
+def best_recipe(record: dict, model: str) -> dict:
+    runs = [r for r in record["runs"].values() if r["overrides"]["model"] == model and r.get("stage", 0) <= 4]
+    return dict(max(runs, key=lambda r: r["val_iou"])["overrides"])
+
+
 def name_of(o: dict) -> str:
+    extra = ""
+    for key, val in ABLATIONS.items():
+        if all(o.get(k) == v for k, v in val.items()):
+            extra = "-" + key.replace(" ", "_")
     return run_name(
         o["model"],
         o["lr"],
         o["warmup_steps"],
         o.get("batch_size", BASE["batch_size"]),
         o.get("loss", BASE["loss"]),
+        extra,
     )
 
 
@@ -193,6 +218,7 @@ def write_doc(record: dict, path: Path) -> None:
                 o.get("batch_size", 16),
                 r["steps"],
                 o.get("loss", BASE["loss"]),
+                next((k for k, v in ABLATIONS.items() if all(o.get(a) == b for a, b in v.items())), "paper"),
                 r["val_iou"],
                 f"{r['objects_per_s']:.0f}" if r["objects_per_s"] else "-",
                 r["load_start"].split()[0],
@@ -207,21 +233,27 @@ def write_doc(record: dict, path: Path) -> None:
         if any(r["overrides"]["model"] == m for r in runs.values())
     }
     grads = []
-    for m, r in best.items():
-        g = r["diagnostics"]["grad_norm"]
-        grads.append([m] + [f"{v:.3g}" for v in g.values()])
+    for _, r in sorted(runs.items(), key=lambda kv: (kv[1]["overrides"]["model"], kv[1]["stage"], kv[0])):
+        o, g = r["overrides"], r["diagnostics"]["grad_norm"]
+        arch = next((k for k, v in ABLATIONS.items() if all(o.get(a) == b for a, b in v.items())), "paper")
+        loss = o.get("loss", BASE["loss"])
+        label = f"{o['model']} lr {o['lr']:g} w{o['warmup_steps']} b{o.get('batch_size', 16)} {loss}"
+        grads.append([f"{label} ({arch})", r["val_iou"], *[f"{v:.3g}" for v in g.values()]])
     sizes = record["split"]
     text = [
         "# Training recipe of VolT and EVolT (small preset), chosen on val",
         "",
-        "Made by `python experiments/recipe_sweep.py` (command and machine in `runs/sweep/sweep.json`).",
+        "Made by `python experiments/recipe_sweep.py` (every figure, the command and the machine:",
+        "`runs/sweep/sweep.json`, copied to `results/issue11/`).",
         f"Data: the large procedural set ({sizes['train']:,} training objects; val subset of {sizes['val']}",
         f"objects, {record['val_per_category']} per category). Every run sees {record['objects']:,} training",
         "objects (steps × batch), with n_views in [2, 8], BCE + Dice, bf16, AdamW (wd 0.05), cosine decay",
         "to 1 % after a linear warm-up, no mirror flip. Score: val IoU at 8 views, best of the thresholds",
         "0.2-0.5. Stage 1",
         "is the LR grid; stages 2-4 vary warm-up, batch (at equal objects seen) and loss around each model's",
-        "best LR. `load` is the 1-minute load average when the run started; `view std` the std of the",
+        "best LR; stage 5 is VolT's ablations (named options, the `architecture` column) at its best recipe,",
+        "and pre-norm once more at LR 2e-3. `load` is the 1-minute load average when the run started;",
+        "`view std` the std of the",
         "embeddings x^m over the 8 views of an object (0: every view embeds alike); entropy: mean normalised",
         "entropy of the attention rows per layer (1.0 = uniform over the views).",
         "",
@@ -234,6 +266,7 @@ def write_doc(record: dict, path: Path) -> None:
                 "batch",
                 "steps",
                 "loss",
+                "architecture",
                 "val IoU",
                 "obj/s",
                 "load",
@@ -244,10 +277,11 @@ def write_doc(record: dict, path: Path) -> None:
             rows,
         ),
         "",
-        "Gradient norm per block of each model's best run, at its last step, 64 val objects:",
+        "Gradient norm per block of every run after its last step (one batch of 64 val objects, train mode):",
         "",
         md_table(
-            ["model", *next(iter(best.values()))["diagnostics"]["grad_norm"]] if best else ["model"], grads
+            ["run", "val IoU", *next(iter(best.values()))["diagnostics"]["grad_norm"]] if best else ["run"],
+            grads,
         ),
         "",
     ]
@@ -260,7 +294,8 @@ def main() -> int:
     p.add_argument("--out", type=Path, default=ROOT / "runs" / "sweep")
     p.add_argument("--objects", type=int, default=16_000)
     p.add_argument("--val-per-category", type=int, default=30)
-    p.add_argument("--stages", type=int, nargs="+", default=[1, 2, 3, 4])
+    p.add_argument("--stages", type=int, nargs="+", default=[1, 2, 3, 4, 5])
+    p.add_argument("--models", nargs="+", default=list(MODELS), choices=MODELS)
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--doc", type=Path, default=ROOT / "docs" / "recipe.md")
     args = p.parse_args()
@@ -275,12 +310,13 @@ def main() -> int:
         command=" ".join(sys.argv),
     )
     for stage in args.stages:
-        for _model, o in plan(record, stage):
+        for model, o in plan(record, stage):
             name = name_of(o)
-            if name in record["runs"]:
+            if name in record["runs"] or model not in args.models:
                 continue
             r = train_run(name, o, args, split, record, out_json)
             r["stage"] = stage
+            r["ablation"] = stage == 5
             save_record(out_json, record)
             write_doc(record, args.doc)
     write_doc(record, args.doc)

@@ -280,6 +280,23 @@ def test_same_arguments_same_bytes_with_any_worker_count(dataset, tmp_path):
     assert all(full[k] == v for k, v in _files(one).items()), "an object does not depend on the others"
 
 
+def test_a_few_objects_of_a_large_set_without_the_set(dataset, tmp_path):
+    """generate_objects writes the very bytes generate_dataset writes for those indices; split_indices
+    names the objects of a split without generating anything."""
+    chair = "03001627"
+    pair = gen.split_indices(2, 0, chair, "test") + gen.split_indices(2, 0, chair, "train")
+    assert pair in ([0, 1], [1, 0])
+    test_idx = gen.split_indices(2858, 0, chair, "test")
+    assert len(test_idx) == 572 and len(gen.split_indices(2858, 0, chair, "val")) == 286
+    out = gen.generate_objects(tmp_path / "few", {chair: [1], "04379243": [0]}, seed=0)
+    split = json.loads((out / "ShapeNet.json").read_text())
+    assert [(e["taxonomy_id"], e["test"], e["train"], e["val"]) for e in split] == [
+        (chair, [gen.model_id(0, chair, 1)], [], []), ("04379243", [gen.model_id(0, "04379243", 0)], [], [])]
+    full = _files(dataset)
+    few = _files(out)
+    assert len(few) == 2 * 27 and all(full[k] == v for k, v in few.items())
+
+
 def test_interrupted_run_resumes(tmp_path, monkeypatch):
     reference = _files(
         gen.generate_dataset(tmp_path / "ref", 2, seed=5, categories=SUBSET, progress=False), ()

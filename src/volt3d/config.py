@@ -169,13 +169,17 @@ COMPILE_MIN_STEPS = 2000  # compiling costs 30-60 s on 2 cores and saves ~20 % p
 def train_config(preset: str = "small") -> TrainConfig:
     """Training preset matching the model preset of the same name.
 
-    ``paper``: the paper's batch 64 at 224² (Sec. 4.1). ``small``: a 2-core CPU budget, batch 16,
-    a short warm-up and a larger LR, as small models trained for minutes need.
+    ``paper``: the paper's batch 64 at 224² (Sec. 4.1). ``small``: the recipe chosen on val for VolT and
+    EVolT at the small preset (``docs/recipe.md``): batch 16, LR 3e-4 after 50 warm-up steps, BCE + Dice,
+    a view count drawn from [2, 8] each step, no mirror flip. There LR 2e-3 left the post-norm VolT at the
+    mean shape (its first encoder blocks got no gradient), batch 32 and a 250-step warm-up scored lower at
+    equal objects seen, and BCE alone scored 0.29 against 0.43.
     """
     if preset == "paper":
         return TrainConfig(preset="paper", batch_size=64, lr=1e-4, warmup_steps=1000, epochs=250)
     if preset == "small":
-        return TrainConfig(preset="small", batch_size=16, lr=1e-3, warmup_steps=50, epochs=50)
+        return TrainConfig(preset="small", batch_size=16, lr=3e-4, warmup_steps=50, epochs=50,
+                           loss="bce+dice", n_views_range=(2, 8), preprocess={"horizontal_flip": False})
     raise KeyError(f"unknown training preset {preset!r}; expected 'small' or 'paper'")
 
 

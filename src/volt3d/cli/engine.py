@@ -179,6 +179,7 @@ def run_demo(out: Path, *, per_category: int = 40, steps: int = DEMO_STEPS, minu
     step(f"3/6 evaluate at {','.join(map(str, views))} views -> {results}")
     if not results.is_file():
         evaluate(best, data, views=views, num_workers=workers, fscore_workers=workers, progress=progress)
+    compare = _compare_with_shipped(out, best, per_category, views, workers, progress, step)
     step(f"4/6 analyze -> {run / 'analysis'}")
     if not (run / "analysis" / "analysis.json").is_file():
         from volt3d.analysis import analyze_checkpoints
@@ -189,7 +190,51 @@ def run_demo(out: Path, *, per_category: int = 40, steps: int = DEMO_STEPS, minu
     step("6/6 report")
     from volt3d.report import write_report
 
-    return write_report([run], out)
+    return write_report([run, *compare], out)
+
+
+# The data of the shipped model (docs/pretrained.md): `volt3d data generate --per-category 2858 --seed 0`.
+SHIPPED_DATA = (2858, 0)
+UNSEEN_PER_CATEGORY = 8
+
+
+def _compare_with_shipped(out: Path, best: Path, per_category: int, views, workers: int, progress: bool,
+                          step) -> list[Path]:
+    """Score the demo's model and the shipped ``evolt-small`` on the same objects, unseen by both: the first
+    UNSEEN_PER_CATEGORY objects of each category of the shipped model's test split whose index is at least
+    ``per_category`` (the demo's objects are indices 0 .. per_category - 1 of the same generator, so with
+    the same seed most of them are in the shipped model's training split). Each model keeps its own val
+    threshold. Returns the two run-like directories (``eval/results.json``, ``command.txt``) for the report;
+    none without a shipped model."""
+    import warnings
+
+    from volt3d.checkpoint import resolve
+    from volt3d.data.procedural.generate import generate_objects, split_indices
+    from volt3d.data.procedural.shapes import FAMILIES
+    from volt3d.evaluation import evaluate
+
+    try:
+        resolve("evolt-small")
+    except FileNotFoundError as e:
+        print(f"no shipped model to compare with: {e}")
+        return []
+    data, (n, seed) = out / "unseen", SHIPPED_DATA
+    dirs = {"demo-evolt-small": best, "pretrained-evolt-small": "evolt-small"}
+    step(f"3/6 the demo's model and the shipped evolt-small on {UNSEEN_PER_CATEGORY} unseen objects per "
+         "category")
+    if not (data / "ShapeNet.json").is_file():
+        generate_objects(data, {t: [i for i in split_indices(n, seed, t, "test") if i >= per_category]
+                                [:UNSEEN_PER_CATEGORY] for t in FAMILIES}, seed)
+    for name, ckpt in dirs.items():
+        d = out / "compare" / name
+        if not (d / "eval" / "results.json").is_file():
+            with warnings.catch_warnings():  # no val objects here: each model keeps its own val threshold
+                warnings.simplefilter("ignore", RuntimeWarning)
+                evaluate(ckpt, data, views=views, out=d / "eval", num_workers=workers, fscore_workers=workers,
+                         progress=progress)
+            (d / "command.txt").write_text(f"volt3d evaluate --checkpoint {ckpt} --data {data} "
+                                           f"--views {','.join(map(str, views))}\n")
+    return [out / "compare" / name for name in dirs]
 
 
 def _stepper(progress: bool):
@@ -235,6 +280,13 @@ def cmd_demo(args: argparse.Namespace) -> int:
     m = str(max(args.views))
     print(f"EVolT-small, test IoU at {m} views: {results['per_view'][m]['iou']:.4f} (threshold "
           f"{results['threshold']} chosen on val), F-Score@1%: {results['per_view'][m]['fscore']:.4f}")
+    for name, what in (("demo-evolt-small", "the demo's model"),
+                       ("pretrained-evolt-small", "the shipped evolt-small (docs/pretrained.md)")):
+        path = Path(args.out) / "compare" / name / "eval" / "results.json"
+        if path.is_file():
+            r = json.loads(path.read_text())["per_view"][m]
+            print(f"{what} on {r['n']} objects unseen by both: IoU {r['iou']:.4f}, "
+                  f"F-Score@1% {r['fscore']:.4f}")
     print(f"demo finished in {(time.perf_counter() - t) / 60:.1f} min; report: {report}")
     return 0
 

@@ -144,6 +144,34 @@ def per_category_for_train(n_train: int) -> int:
     return n
 
 
+def split_indices(per_category: int, seed: int, taxonomy_id: str, split: str) -> list[int]:
+    """Object indices of one category's ``split`` in a set of ``per_category`` objects (ascending)."""
+    ids = [model_id(seed, taxonomy_id, i) for i in range(per_category)]
+    chosen = set(split_ids(ids, seed, taxonomy_id)[split])
+    return [i for i, m in enumerate(ids) if m in chosen]
+
+
+def generate_objects(out_dir: str | os.PathLike, indices: dict[str, Sequence[int]], seed: int) -> Path:
+    """Write the objects ``indices[taxonomy_id]`` (as :func:`generate_dataset` would write them: the same
+    bytes) and a ``ShapeNet.json`` listing them all under ``test``; returns ``out_dir``. For a few objects
+    of a large set, e.g. its test split, without generating the set."""
+    from .render import Renderer
+
+    out = Path(out_dir)
+    out.mkdir(parents=True, exist_ok=True)
+    renderer = Renderer()
+    try:
+        split = [{"taxonomy_id": t, "taxonomy_name": FAMILIES[t][0], "train": [], "val": [],
+                  "test": sorted(write_object(renderer, out, t, int(i), seed) for i in idx)}
+                 for t, idx in indices.items()]
+    finally:
+        renderer.release()
+    if (out / TMP_DIR).exists():
+        shutil.rmtree(out / TMP_DIR)
+    (out / "ShapeNet.json").write_text(json.dumps(split, indent=2) + "\n")
+    return out
+
+
 _WORKER_RENDERER = None
 
 

@@ -1,0 +1,114 @@
+"""The shipped EVolT-small (docs/pretrained.md): it loads by name everywhere a checkpoint is taken, and it
+reconstructs freshly generated objects of the large procedural set's test split above a measured floor."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+import volt3d
+from volt3d import checkpoint, metrics
+from volt3d.cli import main
+from volt3d.data.binvox import read_binvox
+from volt3d.data.procedural import generate as gen
+from volt3d.data.procedural.shapes import FAMILIES
+
+LARGE_PER_CATEGORY, LARGE_SEED = 2858, 0  # the large set the model was trained on (docs/pretrained.md)
+PER_CATEGORY = 2  # test objects generated here, per category: 26 in all
+# Mean IoU of these 26 objects measured when the weights were shipped (2026-12-15): 0.7576 at 24 views,
+# 0.6762 at 1 view; the floors leave a margin for other CPUs' bf16 rounding and Mesa versions. The
+# category mean shape scores 0.42 on the test split (docs/pretrained.md).
+IOU_FLOOR_24 = 0.70
+IOU_FLOOR_1 = 0.60
+
+
+@pytest.fixture(scope="module")
+def fresh(tmp_path_factory) -> list[tuple[str, Path, Path]]:
+    """(taxonomy id, rendering dir, binvox) of PER_CATEGORY test-split objects per category, made now."""
+    idx = {t: gen.split_indices(LARGE_PER_CATEGORY, LARGE_SEED, t, "test")[:PER_CATEGORY] for t in FAMILIES}
+    out = gen.generate_objects(tmp_path_factory.mktemp("fresh"), idx, LARGE_SEED)
+    return [(e["taxonomy_id"], out / "ShapeNetRendering" / e["taxonomy_id"] / m / "rendering",
+             out / "ShapeNetVox32" / e["taxonomy_id"] / m / "model.binvox")
+            for e in json.loads((out / "ShapeNet.json").read_text()) for m in e["test"]]
+
+
+def test_the_shipped_model_is_in_the_package():
+    weights, meta = checkpoint.resolve("evolt-small")
+    assert weights.parent == checkpoint.PRETRAINED_DIR and weights.stat().st_size <= 10 * 2**20
+    m = json.loads(meta.read_text())
+    assert m["model"]["name"] == "evolt" and m["model"]["preset"] == "small"
+    assert m["threshold_source"] == "val" and m["pretrained"]["data"]["sha256"]
+
+
+def test_a_local_path_of_that_name_wins(tmp_path, monkeypatch):
+    monkeypatch.chdir(tmp_path)
+    (tmp_path / "evolt-small").mkdir()
+    with pytest.raises(FileNotFoundError, match="no checkpoint at evolt-small"):
+        checkpoint.resolve("evolt-small")
+
+
+def test_reconstructs_fresh_test_objects_above_the_floor(fresh):
+    model = volt3d.load("evolt-small")
+    ious = {1: [], 24: []}
+    for _tax, views, vox in fresh:
+        images = sorted(views.glob("*.png"))
+        gt = read_binvox(vox).occupancy[None]
+        for m in ious:
+            grid = model.reconstruct(images[:m])
+            ious[m].append(metrics.iou_batch(grid[None], gt, (model.threshold,))[0, 0])
+    iou1, iou24 = float(np.mean(ious[1])), float(np.mean(ious[24]))
+    print(
+        f"shipped evolt-small on {len(fresh)} fresh test objects: IoU {iou24:.4f} at 24 views, "
+        f"{iou1:.4f} at 1 view"
+    )
+    assert iou24 >= IOU_FLOOR_24 and iou1 >= IOU_FLOOR_1
+    assert iou24 > iou1  # more views help
+
+
+def test_commands_take_the_name_and_default_to_it(fresh, tmp_path, capsys):
+    _tax, views, _vox = fresh[0]
+    images = [str(p) for p in sorted(views.glob("*.png"))[:3]]
+    assert main(["reconstruct", *images, "--out", str(tmp_path / "a.npy")]) == 0  # no --checkpoint
+    assert (
+        main(["reconstruct", "--checkpoint", "evolt-small", *images, "--out", str(tmp_path / "b.npy")]) == 0
+    )
+    np.testing.assert_array_equal(np.load(tmp_path / "a.npy"), np.load(tmp_path / "b.npy"))
+
+
+def test_evaluating_the_shipped_model_leaves_it_unchanged(fresh, tmp_path, monkeypatch):
+    """evaluate picks a threshold on the given data's val split; the packaged meta is never rewritten."""
+    from volt3d.evaluation import evaluate
+
+    root = Path(fresh[0][1]).parents[3]
+    tax = sorted({t for t, _, _ in fresh})
+    split = [
+        {
+            "taxonomy_id": t,
+            "taxonomy_name": FAMILIES[t][0],
+            "train": [],
+            "val": [p.parent.name for tt, p, _ in fresh if tt == t][:1],
+            "test": [p.parent.name for tt, p, _ in fresh if tt == t][1:],
+        }
+        for t in tax[:3]
+    ]
+    (tmp_path / "split.json").write_text(json.dumps(split))
+    _, meta = checkpoint.resolve("evolt-small")
+    before = meta.read_bytes()
+    monkeypatch.chdir(tmp_path)
+    res = evaluate(
+        "evolt-small",
+        root,
+        split_file=tmp_path / "split.json",
+        views=(2,),
+        num_workers=0,
+        fscore_workers=1,
+        progress=False,
+    )
+    assert (
+        res["per_view"]["2"]["n"] == 3
+        and (tmp_path / "runs/pretrained/evolt-small/eval/results.json").is_file()
+    )
+    assert meta.read_bytes() == before
