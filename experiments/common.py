@@ -16,7 +16,7 @@ from typing import Any
 
 ROOT = Path(__file__).resolve().parents[1]
 
-# The large procedural set: `volt3d data generate --out data/procedural-13-large --per-category 2858 --seed 0`.
+# The large set: `volt3d data generate --out data/procedural-13-large --per-category 2858 --seed 0`.
 DEFAULT_DATA = Path(os.environ.get("VOLT3D_LARGE_DATA", ROOT / "data" / "procedural-13-large"))
 
 # What every run of these experiments shares (the demo's recipe, less its LR and warm-up, which the sweep
