@@ -42,17 +42,17 @@ from common import (  # noqa: E402
 VIEWS = (1, 2, 3, 4, 5, 8, 12, 16, 20, 24)
 
 
-def chosen_recipe(sweep_json: Path, model: str = "evolt") -> dict:
-    """The overrides of ``model``'s best run in the sweep (by val IoU)."""
+def chosen_recipe(sweep_json: Path) -> dict:
+    """The overrides of EVolT's best paper-architecture run in the sweep (by val IoU): the one recipe
+    every system here trains under."""
     runs = [
         r
         for r in load_record(sweep_json).get("runs", {}).values()
-        if r["overrides"]["model"] == model and not r.get("ablation")
+        if r["overrides"]["model"] == "evolt" and not r.get("ablation")
     ]
     if not runs:
-        raise SystemExit(f"{sweep_json}: no sweep runs of {model}; run experiments/recipe_sweep.py first")
-    best = max(runs, key=lambda r: r["val_iou"])
-    return {k: v for k, v in best["overrides"].items()}
+        raise SystemExit(f"{sweep_json}: no sweep runs of evolt; run experiments/recipe_sweep.py first")
+    return dict(max(runs, key=lambda r: r["val_iou"])["overrides"])
 
 
 def cmd_train(args) -> int:
