@@ -18,6 +18,8 @@ ROOT = Path(__file__).resolve().parents[1]
 
 # The large set: `volt3d data generate --out data/procedural-13-large --per-category 2858 --seed 0`.
 DEFAULT_DATA = Path(os.environ.get("VOLT3D_LARGE_DATA", ROOT / "data" / "procedural-13-large"))
+# The sweep's committed record (experiments/recipe_sweep.py writes runs/sweep/sweep.json; it is copied here).
+SWEEP_RECORD = ROOT / "results" / "issue11" / "sweep.json"
 
 # What every run of these experiments shares (the demo's recipe, less its LR and warm-up, which the sweep
 # chooses): variable view counts so that one model serves 1..24 views, BCE + Dice, no mirror flip (the field

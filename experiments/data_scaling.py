@@ -22,6 +22,7 @@ from common import (  # noqa: E402
     BASE,
     DEFAULT_DATA,
     ROOT,
+    SWEEP_RECORD,
     load_avg,
     load_record,
     machine,
@@ -41,7 +42,7 @@ def main() -> int:
     p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("--data", type=Path, default=DEFAULT_DATA)
     p.add_argument("--out", type=Path, default=ROOT / "runs" / "scaling")
-    p.add_argument("--sweep", type=Path, default=ROOT / "runs" / "sweep" / "sweep.json")
+    p.add_argument("--sweep", type=Path, default=SWEEP_RECORD)
     p.add_argument("--steps", type=int, default=3000)
     p.add_argument("--test-per-category", type=int, default=100)
     p.add_argument("--sizes", type=int, nargs="+", default=list(PER_CATEGORY))

@@ -28,6 +28,7 @@ from common import (  # noqa: E402
     BASE,
     DEFAULT_DATA,
     ROOT,
+    SWEEP_RECORD,
     load_avg,
     load_record,
     machine,
@@ -275,7 +276,7 @@ def main() -> int:
     p.add_argument("command", choices=("train", "report"))
     p.add_argument("--data", type=Path, default=DEFAULT_DATA)
     p.add_argument("--run", type=Path, default=ROOT / "runs" / "long" / "evolt-small")
-    p.add_argument("--sweep", type=Path, default=ROOT / "runs" / "sweep" / "sweep.json")
+    p.add_argument("--sweep", type=Path, default=SWEEP_RECORD)
     p.add_argument(
         "--model", default="evolt", choices=("evolt", "volt"), help="train: the model (recipe: its own)"
     )

@@ -17,6 +17,7 @@ from __future__ import annotations
 
 import argparse
 import math
+import re
 import sys
 import time
 from pathlib import Path
@@ -176,10 +177,15 @@ def plan(record: dict, stage: int) -> list[tuple[str, dict]]:
 
 
 # Departures from the paper's VolT, each a named option (docs/recipe.md says what each buys).
+# The small preset pools each view's trunk map to 2×2 cells (embed_pool=2) before the projection to d.
 ABLATIONS = {
     "pre-norm": {"model_overrides": {"norm_first": True}},
-    "4 pooled cells per view": {"model_overrides": {"embed_pool": 4}},
+    "1 pooled cell per view": {"model_overrides": {"embed_pool": 1}},
+    "16 pooled cells per view": {"model_overrides": {"embed_pool": 4}},
     "decoder and head LR x3": {"lr_scale": {"decoder": 3.0, "head": 3.0}},
+    "MLP head (hidden 512)": {"model_overrides": {"head_hidden": 512}},
+    "no E^pos on the queries": {"model_overrides": {"query_pos": "none"}},
+    "512 queries of 4³": {"model_overrides": {"num_queries": 512}},
 }
 
 
@@ -192,7 +198,7 @@ def name_of(o: dict) -> str:
     extra = ""
     for key, val in ABLATIONS.items():
         if all(o.get(k) == v for k, v in val.items()):
-            extra = "-" + key.replace(" ", "_")
+            extra = "-" + re.sub(r"[^A-Za-z0-9.-]+", "_", key)
     return run_name(
         o["model"],
         o["lr"],

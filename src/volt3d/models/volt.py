@@ -52,6 +52,8 @@ class VoltConfig:
     diview: bool = False  # MH-DEAtt with DiView (EVolT) instead of plain view attention (VolT)
     occupancy_prior: float = 0.05  # initial sigmoid of every logit (head bias)
     norm_first: bool = False  # pre-norm blocks: a departure from Eqs. 2-5 / 10-15, off in both presets
+    head_hidden: int = 0  # > 0: an MLP head with this hidden width instead of the paper's linear head
+    query_pos: str = "sine"  # E^pos added to the volume queries ("sine", the paper's Y_0) or "none"
 
 
 def paper(**fields) -> VoltConfig:
@@ -116,8 +118,10 @@ def build_volt(cfg: VoltConfig, *, name: str = "volt") -> VolT:
         encoder=ViewEncoder(d=cfg.d, heads=cfg.heads, d_ff=cfg.d_ff, layers=cfg.enc_layers,
                             dropout=cfg.dropout, diview=cfg.diview, norm_first=cfg.norm_first),
         decoder=VolumeDecoder(d=cfg.d, heads=cfg.heads, d_ff=cfg.d_ff, layers=cfg.dec_layers,
-                              num_queries=cfg.num_queries, dropout=cfg.dropout, norm_first=cfg.norm_first),
-        head=VolumeHead(d=cfg.d, num_queries=cfg.num_queries, occupancy_prior=cfg.occupancy_prior),
+                              num_queries=cfg.num_queries, dropout=cfg.dropout, norm_first=cfg.norm_first,
+                              query_pos=cfg.query_pos),
+        head=VolumeHead(d=cfg.d, num_queries=cfg.num_queries, occupancy_prior=cfg.occupancy_prior,
+                        hidden=cfg.head_hidden),
         input_size=cfg.input_size, name=name)
 
 

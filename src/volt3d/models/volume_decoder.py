@@ -100,14 +100,20 @@ class VolumeDecoder(nn.Module):
     """N learned volume queries + E^pos through L decoder blocks, attending to the encoded views X_L.
 
     x: (B, M, d) -> Y_L (B, N, d), and the L view-volume score tensors (B, H, N, M) if asked.
+
+    ``query_pos``: ``"sine"`` adds the fixed E^pos (the paper's Y_0, the default); ``"none"`` leaves the
+    learned queries alone, a departure offered only to measure what E^pos buys.
     """
 
     def __init__(self, *, d: int, heads: int, d_ff: int, layers: int, num_queries: int, dropout: float = 0.0,
-                 norm_first: bool = False):
+                 norm_first: bool = False, query_pos: str = "sine"):
         super().__init__()
+        if query_pos not in ("sine", "none"):
+            raise ValueError(f"query_pos must be 'sine' or 'none', found {query_pos!r}")
         g = grid_side(num_queries)
         self.queries = nn.Parameter(torch.randn(num_queries, d) * 0.02)
-        self.register_buffer("pos", sinusoidal_grid_encoding(g, d), persistent=False)
+        pos = sinusoidal_grid_encoding(g, d) if query_pos == "sine" else torch.zeros(num_queries, d)
+        self.register_buffer("pos", pos, persistent=False)
         self.blocks = nn.ModuleList(
             DecoderBlock(d=d, heads=heads, d_ff=d_ff, dropout=dropout, norm_first=norm_first)
             for _ in range(layers))
@@ -129,16 +135,23 @@ class VolumeHead(nn.Module):
     The bias starts at logit(occupancy_prior): most voxels are empty (3.9 % and 5.4 % occupied in the two
     real sample objects), so the first steps fit the shapes instead of spending themselves pushing every
     logit from 0 (p = 0.5, BCE ≈ 0.69) down to the prior.
+
+    ``hidden`` > 0 puts a hidden layer of that width and a GELU before the output layer: a departure
+    from the paper's linear head, offered only to measure whether the head's capacity limits learning.
     """
 
-    def __init__(self, *, d: int, num_queries: int, occupancy_prior: float = 0.05, grid: int = GRID):
+    def __init__(self, *, d: int, num_queries: int, occupancy_prior: float = 0.05, grid: int = GRID,
+                 hidden: int = 0):
         super().__init__()
         if not 0.0 < occupancy_prior < 1.0:
             raise ValueError(f"occupancy_prior must be in (0, 1), found {occupancy_prior}")
+        if hidden < 0:
+            raise ValueError(f"head hidden width must be >= 0, found {hidden}")
         self.grid = grid
         s = grid // grid_side(num_queries, grid)
-        self.proj = nn.Linear(d, s ** 3)
+        self.hidden = nn.Sequential(nn.Linear(d, hidden), nn.GELU()) if hidden else nn.Identity()
+        self.proj = nn.Linear(hidden or d, s ** 3)
         nn.init.constant_(self.proj.bias, math.log(occupancy_prior / (1.0 - occupancy_prior)))
 
     def forward(self, y: torch.Tensor) -> torch.Tensor:
-        return stitch(self.proj(y), self.grid)
+        return stitch(self.proj(self.hidden(y)), self.grid)
