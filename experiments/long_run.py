@@ -145,6 +145,39 @@ def cmd_report(args) -> int:
     return 0
 
 
+def cmd_full_test(args) -> int:
+    """The whole test split at 1 and 24 views, of ``--checkpoint`` (default: the shipped model, which is
+    the long run's best checkpoint in bf16), with both priors; written into ``--record``. For when the
+    run directory is gone (a new machine) but its record and the shipped weights remain."""
+    from volt3d.evaluation import evaluate
+
+    full = subset_split(args.data, args.run.parent / "split-full-test.json", train=None, val=30, test=None)
+    record = load_record(args.record)
+    ev = evaluate(
+        args.checkpoint,
+        args.data,
+        split_file=full,
+        views=(1, 24),
+        out=args.run.parent / "full-test" / "eval",
+        bf16=True,
+        progress=False,
+    )
+    ev["command"] = "python " + " ".join(sys.argv)
+    ev["load_end"] = load_avg()
+    record.setdefault("evaluations", {})["full"] = ev
+    record.setdefault("priors", {})["full"] = _priors(args.data, full)
+    save_record(args.record, record)
+    for v in ("24", "1"):
+        r = ev["per_view"][v]
+        print(
+            f"{v:>2} views: n {r['n']} IoU {r['iou']:.4f} class-mean {r['iou_class_mean']:.4f}",
+            f"F {r['fscore']}",
+        )
+    pri = record["priors"]["full"]
+    print(f"priors: category {pri['category']['iou']:.4f} global {pri['global']['iou']:.4f}")
+    return 0
+
+
 def _curve_png(curve: list, path: Path, refs: dict[str, float]) -> None:
     import matplotlib
 
@@ -273,7 +306,7 @@ def write_doc(record: dict, run: Path, doc: Path, png: Path) -> None:
 
 def main() -> int:
     p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    p.add_argument("command", choices=("train", "report"))
+    p.add_argument("command", choices=("train", "report", "full-test"))
     p.add_argument("--data", type=Path, default=DEFAULT_DATA)
     p.add_argument("--run", type=Path, default=ROOT / "runs" / "long" / "evolt-small")
     p.add_argument("--sweep", type=Path, default=SWEEP_RECORD)
@@ -288,8 +321,10 @@ def main() -> int:
     p.add_argument("--subset-only", action="store_true", help="report: skip the whole-test evaluation")
     p.add_argument("--doc", type=Path, default=ROOT / "docs" / "long-run.md")
     p.add_argument("--curve-png", type=Path, default=ROOT / "docs" / "img" / "long-run-curve.png")
+    p.add_argument("--checkpoint", default="evolt-small", help="full-test: the checkpoint (path or name)")
+    p.add_argument("--record", type=Path, default=ROOT / "results" / "issue11" / "long_run.json")
     args = p.parse_args()
-    return cmd_train(args) if args.command == "train" else cmd_report(args)
+    return {"train": cmd_train, "report": cmd_report, "full-test": cmd_full_test}[args.command](args)
 
 
 if __name__ == "__main__":
