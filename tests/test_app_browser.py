@@ -139,7 +139,7 @@ def test_app_in_browser(checkpoint, uploads, sample_root, tmp_path, monkeypatch)
     # A trained checkpoint (e.g. make demo's) gives a screenshot worth showing in the README.
     served = os.environ.get("VOLT3D_APP_CHECKPOINT", str(checkpoint))
     cmd = [sys.executable, "-m", "volt3d.cli", "app", "--checkpoint", served, "--port", str(port),
-           "--data-root", str(sample_root)]
+           "--data", str(sample_root)]
     proc = subprocess.Popen(cmd, cwd=cwd, env=env, stdout=subprocess.PIPE, stderr=subprocess.STDOUT,
                             text=True)
     driver = None
@@ -185,7 +185,7 @@ def test_app_in_browser(checkpoint, uploads, sample_root, tmp_path, monkeypatch)
         number.send_keys("0.5", Keys.ENTER)
         wait.until(ec.text_to_be_present_in_element((By.ID, "volt3d-status"), "Re-meshed at threshold 0.5"))
 
-        driver.find_element(By.ID, "volt3d-use-example").click()  # the first object of --data-root, 3 views
+        driver.find_element(By.ID, "volt3d-use-example").click()  # the first object of --data, 3 views
         wait.until(lambda d: len(d.find_elements(By.CSS_SELECTOR, "#volt3d-images tbody tr")) == 3)
         driver.find_element(By.ID, "volt3d-run").click()
         wait.until(ec.text_to_be_present_in_element((By.ID, "volt3d-status"), "Reconstructed from 3 view(s)"))

@@ -54,7 +54,7 @@ def test_train_writes_a_self_describing_run(run):
 def test_evaluate_analyze_report(run, data, tmp_path, capsys):
     ckpt = run / "checkpoints" / "best"
     assert main(["evaluate", "--checkpoint", str(ckpt), "--data", str(data), "--views", "1,3,24",
-                 "--num-workers", "0", "--fscore-workers", "1", "--quiet"]) == 0
+                 "--workers", "0", "--fscore-workers", "1", "--quiet"]) == 0
     results = json.loads((run / "eval" / "results.json").read_text())
     assert set(results["per_view"]) == {"1", "3", "24"} and results["threshold_source"] == "val"
     v24 = results["per_view"]["24"]
@@ -65,7 +65,7 @@ def test_evaluate_analyze_report(run, data, tmp_path, capsys):
     meta = json.loads((ckpt / "meta.json").read_text())
     assert meta["threshold"] == results["threshold"] and meta["metrics"]["val_views"] == 24
 
-    assert main(["analyze", str(ckpt), "--data", str(data), "--out", str(run / "analysis"),
+    assert main(["analyze", "--checkpoint", str(ckpt), "--data", str(data), "--out", str(run / "analysis"),
                  "--objects", "2", "--views", "24"]) == 0
     assert (run / "analysis" / "analysis.json").is_file()
     assert list((run / "analysis").glob("*.png"))
@@ -73,6 +73,48 @@ def test_evaluate_analyze_report(run, data, tmp_path, capsys):
     assert main(["report", str(run), "--out", str(tmp_path / "report")]) == 0
     html = (tmp_path / "report" / "report.html").read_text()
     assert "EVolT" in html and "volt3d train" in html
+
+
+def test_evaluate_splits_the_objects_across_ranks_and_gathers(run, data, tmp_path, monkeypatch):
+    """What two torchrun processes do, played in one process: each evaluates its own block of the val and
+    test objects (distributed.shard) and gathers the per-object scores; rank 0's results equal those of
+    a single process, and only rank 0 writes."""
+    from volt3d import evaluation
+    from volt3d.distributed import DistInfo
+
+    ckpt = run / "checkpoints" / "best"
+    kw = dict(views=[1, 3], num_workers=0, fscore_workers=1, fscore_max_objects=1, progress=False)
+    single = evaluation.evaluate(ckpt, data, out=tmp_path / "single", **kw)
+    sent, sizes = [], {0: [], 1: []}  # what rank 1 sends, in call order; the lengths each rank sends
+
+    def sharded(rank: int) -> dict:
+        calls = iter(range(10**6))
+
+        def gather(info, obj):
+            sizes[rank].append(len(obj))
+            if rank == 1:
+                sent.append(obj)
+                return [obj, obj]  # rank 1's own results are not looked at
+            return [obj, sent[next(calls)]]
+
+        monkeypatch.setattr(evaluation, "setup_distributed", lambda device: DistInfo(rank, 2))
+        monkeypatch.setattr(evaluation, "gather", gather)
+        return evaluation.evaluate(ckpt, data, out=tmp_path / f"rank{rank}", **kw)
+
+    sharded(1)
+    assert not (tmp_path / "rank1").exists()  # only rank 0 writes
+    merged = sharded(0)
+    assert (tmp_path / "rank0" / "results.json").is_file()
+    n_test = single["per_view"]["1"]["n"]
+    assert sizes[0][1] + sizes[1][1] == n_test and sizes[0][1] > 0 and sizes[1][1] > 0  # one block each
+    assert merged["threshold"] == single["threshold"]
+    assert merged["val_iou"] == pytest.approx(single["val_iou"])
+    for m in ("1", "3"):
+        a, b = merged["per_view"][m], single["per_view"][m]
+        assert a["n"] == b["n"] and a["fscore_n"] == b["fscore_n"] == 1  # the first object only
+        assert a["iou"] == pytest.approx(b["iou"], abs=1e-6)
+        assert a["fscore"] == pytest.approx(b["fscore"], abs=1e-6)
+        assert a["per_category"].keys() == b["per_category"].keys()
 
 
 def test_clear_errors(run, data, tmp_path, capsys):
@@ -111,11 +153,12 @@ def test_help_is_complete(capsys):
                         ("METHODS", inference.METHODS), ("MAX_PIXELS", images.MAX_PIXELS),
                         ("MAX_FILE_BYTES", images.MAX_FILE_BYTES)]:
         assert getattr(cli_inference, name) == value, name
-    for cmd in ("train", "evaluate", "analyze", "report", "demo", "reconstruct", "app"):
+    for cmd in ("train", "evaluate", "analyze", "report", "demo", "reconstruct", "app", "paper",
+                "data generate", "data check", "data show", "config keys"):
         with pytest.raises(SystemExit):
-            main([cmd, "--help"])
+            main([*cmd.split(), "--help"])
         out = capsys.readouterr().out
-        assert out.startswith(f"usage: volt3d {cmd}") and "--debug" in out
+        assert out.startswith(f"usage: volt3d {cmd}") and "--debug" in out and "--quiet" in out
 
 
 def test_parser_imports_no_torch():

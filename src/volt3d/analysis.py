@@ -31,6 +31,7 @@ import numpy as np
 import torch
 import torch.nn as nn
 from matplotlib.figure import Figure
+from tqdm.auto import tqdm
 
 from volt3d import metrics
 from volt3d.report import display_name, find_evaluation
@@ -81,8 +82,10 @@ def _forward(model: nn.Module, images: torch.Tensor) -> tuple[torch.Tensor, dict
 
 @torch.inference_mode()
 def collect(model: nn.Module, dataset, indices: Sequence[int], *, n_views: int = 24, batch_size: int = 4,
-            device: str | torch.device = "cpu", threshold: float = 0.3) -> dict[str, Any]:
-    """Run ``model`` on objects ``indices`` at ``n_views`` views and gather the analysis inputs.
+            device: str | torch.device = "cpu", threshold: float = 0.3,
+            progress: str | None = None) -> dict[str, Any]:
+    """Run ``model`` on objects ``indices`` at ``n_views`` views and gather the analysis inputs;
+    ``progress``: the label of a progress bar over the objects (None: no bar).
 
     Returns ``terms`` (L, K, M) per-row D_m (head-averaged; None without encoder attention),
     ``D`` (L, K), ``example`` (L, M, M) head-averaged scores of the first object, and ``iou``
@@ -90,8 +93,10 @@ def collect(model: nn.Module, dataset, indices: Sequence[int], *, n_views: int =
     """
     model = model.to(device).eval()
     terms, example, ious = [], None, []
+    bar = tqdm(total=len(indices), desc=progress, unit="object", disable=progress is None, leave=False)
     for start in range(0, len(indices), batch_size):
         items = [dataset[(int(i), n_views)] for i in indices[start:start + batch_size]]
+        bar.update(len(items))
         images = torch.stack([it["images"] for it in items]).to(device)
         logits, attn = _forward(model, images)
         gt = torch.stack([it["voxels"] for it in items])
@@ -101,6 +106,7 @@ def collect(model: nn.Module, dataset, indices: Sequence[int], *, n_views: int =
             terms.append(metrics.layer_divergence_terms(enc))
             if example is None:
                 example = np.stack([a[0].float().mean(0).cpu().numpy() for a in enc])
+    bar.close()
     t = np.concatenate(terms, axis=1) if terms else None
     return {"terms": t, "D": None if t is None else t.mean(-1), "example": example,
             "iou": np.concatenate(ious)}
@@ -306,8 +312,10 @@ def analyze(models: Sequence[Model], data_root, out_dir, *, split_file=None, spl
             n_objects: int = 100, n_views: int = 24, seed: int = 0,
             evaluations: dict[str, dict] | None = None,
             qualitative_objects: int = 3, qualitative_views: Sequence[int] = (12, 18, 24),
-            batch_size: int = 4, device: str = "cpu", categories=None) -> dict[str, Any]:
+            batch_size: int = 4, device: str | torch.device = "cpu", categories=None,
+            progress: bool = False) -> dict[str, Any]:
     """Write the figures and ``analysis.json`` (see the module docstring) into ``out_dir``; return the JSON.
+    ``progress``: a progress bar per model and one for the qualitative figure.
 
     ``models``: ``(label, model, meta)``; meta gives ``preprocess``, ``threshold`` (default 0.3) and
     ``checkpoint``. ``evaluations``: label -> evaluation result for ``views.png``. The same
@@ -327,7 +335,7 @@ def analyze(models: Sequence[Model], data_root, out_dir, *, split_file=None, spl
     for lab, model, meta in models:
         thr = float(meta.get("threshold", 0.3))
         c = collect(model, datasets[lab], idx, n_views=n_views, batch_size=batch_size, device=device,
-                    threshold=thr)
+                    threshold=thr, progress=f"{lab} @{n_views} views" if progress else None)
         entry = {"model": meta.get("model", getattr(model, "volt3d_spec", {})),
                  "checkpoint": meta.get("checkpoint"), "threshold": thr,
                  "iou_mean": float(c["iou"].mean()), "divergence": None}
@@ -355,7 +363,8 @@ def analyze(models: Sequence[Model], data_root, out_dir, *, split_file=None, spl
     views = [v for v in qualitative_views if v <= n_views]
     if qualitative_objects > 0 and views:
         rows = []
-        for i in idx[:qualitative_objects]:
+        for i in tqdm(idx[:qualitative_objects], desc="qualitative", unit="object", leave=False,
+                      disable=not progress):
             t, m = first.items[i]
             item = first[(int(i), 1)]
             pred = {lab: {v: p >= float(meta.get("threshold", 0.3))
@@ -369,14 +378,30 @@ def analyze(models: Sequence[Model], data_root, out_dir, *, split_file=None, spl
     return result
 
 
-def analyze_checkpoints(checkpoints: Sequence[str | os.PathLike], data_root, out_dir, *,
-                        eval_json: Sequence[str | os.PathLike] | None = None, device: str = "cpu",
+def analysis_dir(checkpoints: Sequence[str | os.PathLike]) -> Path:
+    """Where ``volt3d analyze`` writes by default: ``RUN/analysis`` beside ``RUN/eval`` for one checkpoint
+    (``runs/pretrained/NAME/analysis`` for a shipped model), ``./analysis`` for several."""
+    from volt3d.evaluation import eval_dir
+
+    if len(checkpoints) == 1:
+        return eval_dir(checkpoints[0]).parent / "analysis"
+    return Path("analysis")
+
+
+def analyze_checkpoints(checkpoints: Sequence[str | os.PathLike], data_root, out_dir=None, *,
+                        eval_json: Sequence[str | os.PathLike] | None = None, device: str = "auto",
                         **kwargs) -> dict[str, Any]:
     """The ``volt3d analyze`` backend: load checkpoints, find their evaluations, run :func:`analyze`.
 
-    ``eval_json``: one evaluation JSON per checkpoint; otherwise the newest one in the checkpoint's
-    run directory (the first parent holding ``metrics.jsonl`` or ``config.json``) is used, if any.
+    ``out_dir``: default :func:`analysis_dir`. ``eval_json``: one evaluation JSON per checkpoint;
+    otherwise the newest one in the checkpoint's run directory (the first parent holding
+    ``metrics.jsonl`` or ``config.json``) is used, if any. ``device``: see
+    ``volt3d.distributed.pick_device``.
     """
+    from volt3d.distributed import resolve_device
+
+    device = resolve_device(device)
+    out_dir = analysis_dir(checkpoints) if out_dir is None else out_dir
     models = load_models(checkpoints, map_location=device)
     if eval_json is not None and len(eval_json) != len(models):
         raise ValueError(f"analyze: {len(eval_json)} evaluation files for {len(models)} checkpoints")

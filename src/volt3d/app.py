@@ -14,6 +14,7 @@ from __future__ import annotations
 
 import dataclasses
 import json
+import logging
 import os
 import shutil
 import signal
@@ -27,6 +28,8 @@ from typing import Any
 import numpy as np
 
 from volt3d.images import MAX_FILE_BYTES, MAX_PIXELS, ImageError, prepare_image
+
+logger = logging.getLogger(__name__)
 
 IMAGE_SUFFIXES = (".png", ".jpg", ".jpeg", ".webp", ".bmp", ".tif", ".tiff", ".gif")
 MESH_RGBA = (150, 170, 200, 255)  # a light steel blue, so that the viewer's shading reads well
@@ -48,7 +51,7 @@ def example_objects(data_root: str | os.PathLike, split: str = "test",
     root = Path(data_root)
     split_file = root / "ShapeNet.json"
     if not split_file.is_file():
-        raise FileNotFoundError(f"--data-root {root}: no ShapeNet.json (expected a ShapeNet-R2N2 root)")
+        raise FileNotFoundError(f"--data {root}: no ShapeNet.json (expected a ShapeNet-R2N2 root)")
     out: dict[str, list[Path]] = {}
     for entry in json.loads(split_file.read_text()):
         for model_id in entry.get(split, []):
@@ -72,7 +75,7 @@ class AppBackend:
     """The app's work, free of Gradio: checks, reconstruction, meshing into ``workdir``."""
 
     def __init__(self, checkpoint: str | os.PathLike, *, workdir: Path, limits: AppLimits = AppLimits(),
-                 device: str = "cpu", fast: bool = True, compile: bool = False):
+                 device: str = "auto", fast: bool = True, compile: bool = False):
         from volt3d.inference import load
 
         self.model = load(checkpoint, device=device, max_views=limits.max_images, fast=fast, compile=compile)
@@ -134,13 +137,19 @@ def _gradio(workdir: Path):
     os.environ["GRADIO_ANALYTICS_ENABLED"] = "False"
     os.environ["GRADIO_TEMP_DIR"] = str(workdir)
     os.environ.setdefault("MPLCONFIGDIR", str(workdir / "matplotlib"))  # Gradio imports matplotlib
-    import gradio as gr
+    try:
+        import gradio as gr
+    except ModuleNotFoundError as e:
+        if e.name != "gradio":
+            raise
+        raise ModuleNotFoundError("the web app needs gradio, which is not installed: "
+                                  "pip install 'volt3d[app]'", name="gradio") from None
 
     return gr
 
 
 def build_app(checkpoint: str | os.PathLike, *, workdir: Path, data_root: str | os.PathLike | None = None,
-              limits: AppLimits = AppLimits(), device: str = "cpu", fast: bool = True,
+              limits: AppLimits = AppLimits(), device: str = "auto", fast: bool = True,
               compile: bool = False) -> Any:
     """The ``gr.Blocks`` page (not launched); all its files go under ``workdir``. ``fast`` and
     ``compile``: see :class:`volt3d.inference.Reconstructor`."""
@@ -208,9 +217,18 @@ def build_app(checkpoint: str | os.PathLike, *, workdir: Path, data_root: str | 
     return demo
 
 
+def launch_kwargs(host: str, port: int, limits: AppLimits) -> dict[str, Any]:
+    """What ``Blocks.launch`` gets: local only, no share link, no server-side rendering, no MCP server, no
+    PWA, no monitoring endpoint. ``mcp_server`` is the newest of these keywords (Gradio 5.28), hence the
+    ``gradio>=5.28`` of the ``app`` extra (``tests/test_min_versions.py`` checks the installed Gradio)."""
+    return dict(server_name=host, server_port=port, share=False, inbrowser=False,
+                max_file_size=limits.max_bytes, ssr_mode=False, mcp_server=False, pwa=False,
+                enable_monitoring=False, show_error=True)
+
+
 def serve(checkpoint: str | os.PathLike, *, host: str = "127.0.0.1", port: int = 7860,
           data_root: str | os.PathLike | None = None, limits: AppLimits = AppLimits(),
-          device: str = "cpu", fast: bool = True, compile: bool = False) -> None:
+          device: str = "auto", fast: bool = True, compile: bool = False) -> None:
     """Build the page and serve it until interrupted; the temporary directory is removed on exit."""
     workdir = Path(tempfile.mkdtemp(prefix="volt3d-app-"))
     if threading.current_thread() is threading.main_thread():
@@ -218,9 +236,7 @@ def serve(checkpoint: str | os.PathLike, *, host: str = "127.0.0.1", port: int =
     try:
         demo = build_app(checkpoint, workdir=workdir, data_root=data_root, limits=limits, device=device,
                          fast=fast, compile=compile)
-        print(f"volt3d app: files go to {workdir}", flush=True)
-        demo.queue(default_concurrency_limit=1).launch(
-            server_name=host, server_port=port, share=False, inbrowser=False, max_file_size=limits.max_bytes,
-            ssr_mode=False, mcp_server=False, pwa=False, enable_monitoring=False, show_error=True)
+        logger.info(f"files go to {workdir}")
+        demo.queue(default_concurrency_limit=1).launch(**launch_kwargs(host, port, limits))
     finally:
         shutil.rmtree(workdir, ignore_errors=True)

@@ -1,13 +1,28 @@
-"""Frozen configuration dataclasses and the one place where overrides are applied.
+"""Frozen configuration dataclasses and the one place where overrides are parsed and applied.
 
-Presets are functions returning a dataclass; ``apply_overrides`` turns ``key=value`` strings
-(command line) or a dict (YAML, checkpoints) into a new frozen instance, converting each value to
-the field's declared type and refusing unknown keys.
+Presets are functions returning a dataclass; :func:`apply_overrides` turns ``key=value`` strings
+(command line), a YAML file or a dict (checkpoints, Python callers) into a new frozen instance.
+
+Typing, once for every config (TrainConfig, the data's PreprocessConfig, the models' configs): a
+value given as text takes the type of the dataclass field it is for, so a ``str`` field keeps its
+text as written (``out_dir=0123`` is ``'0123'``, ``data_root=yes`` is ``'yes'``); ``bool`` reads
+true/false/yes/no/on/off/1/0; ``int`` and ``float`` read numbers; tuples read ``[a, b]`` or ``a,b``
+item by item; an ``Optional`` field reads ``none``, ``null``, ``~`` or nothing as None (``'none'`` in
+quotes is the text); mappings read ``{k: v, ...}``. Values of the free-form mappings
+(``model_overrides``, ``preprocess``), whose types are only known where they are used, are read
+losslessly by :func:`parse_literal` and typed again by the dataclass that receives them. YAML files
+are read the same way: their scalars are taken as text (no YAML 1.1 guessing of octal numbers or
+yes/no), then typed by field.
 """
 
 from __future__ import annotations
 
 import dataclasses
+import inspect
+import io
+import os
+import re
+import tokenize
 import types
 import typing
 from dataclasses import dataclass, field
@@ -18,71 +33,295 @@ import yaml
 
 T = TypeVar("T")
 
+NONE_WORDS = ("none", "null", "~", "")
+TRUE_WORDS = ("true", "yes", "on", "1")
+FALSE_WORDS = ("false", "no", "off", "0")
 
-def _convert(value: Any, tp: Any, key: str) -> Any:
-    origin = typing.get_origin(tp)
-    if isinstance(value, str) and tp is not str:
-        if value.lower() in ("none", "null") and (tp is type(None) or type(None) in typing.get_args(tp)):
+
+def parse_pairs(items: typing.Iterable[str]) -> dict[str, str]:
+    """``["key=value", ...]`` -> ``{"key": "value"}``, values left as text (typed later, by field)."""
+    out = {}
+    for item in items:
+        key, sep, value = item.partition("=")
+        if not sep or not key.strip():
+            raise ValueError(f"override {item!r}: expected KEY=VALUE")
+        out[key.strip()] = value
+    return out
+
+
+class _Quoted(str):
+    """Text written in quotes in YAML: it stays text wherever its type is not known."""
+
+
+class _TextLoader(yaml.BaseLoader):
+    """YAML with no scalar typed: plain scalars load as ``str``, quoted ones as :class:`_Quoted`."""
+
+
+_PLAIN = "tag:volt3d.config,plain"
+_TextLoader.add_implicit_resolver(_PLAIN, re.compile(r"(?s).*"), None)  # only plain scalars are resolved
+_TextLoader.add_constructor(_PLAIN, lambda loader, node: str(loader.construct_scalar(node)))
+_TextLoader.add_constructor("tag:yaml.org,2002:str",
+                            lambda loader, node: _Quoted(loader.construct_scalar(node)))
+
+
+def load_text(text: str) -> Any:
+    """YAML structure with every scalar left as text: ``"[1, 2]"`` -> ``['1', '2']``, ``"{a: 0123}"`` ->
+    ``{'a': '0123'}``. No scalar is guessed a type; quoted ones are marked so that they stay text."""
+    try:
+        return yaml.load(text, Loader=_TextLoader)
+    except yaml.YAMLError as e:
+        raise ValueError(f"cannot read {text!r}: {e}") from None
+
+
+def parse_literal(value: Any) -> Any:
+    """A value whose type is not known yet (an entry of ``model_overrides`` or ``preprocess``), read
+    losslessly: text becomes a bool, None, int or float only when that value prints back as the same
+    text (``true``, ``null``, ``32``, ``0.5``), so a ``str`` field that receives it gets its text back;
+    anything else (``0123``, ``1e-3``, ``yes``) and anything quoted in YAML (``'32'``) stays text, for
+    the receiving field to type. Lists and mappings are read item by item."""
+    if isinstance(value, list | tuple):
+        return [parse_literal(v) for v in value]
+    if isinstance(value, dict):
+        return {k: parse_literal(v) for k, v in value.items()}
+    if not isinstance(value, str):
+        return value
+    if isinstance(value, _Quoted):
+        return str(value)
+    s = value.strip()
+    if s and s[0] in "[{" and s[-1] in "]}":
+        return parse_literal(load_text(s))
+    if s in ("true", "false"):
+        return s == "true"
+    if s in ("null", "none", "~"):
+        return None
+    if re.fullmatch(r"-?(0|[1-9][0-9]*)", s):
+        return int(s)
+    try:
+        number = float(s)
+    except ValueError:
+        return value
+    return number if repr(number) == s else value
+
+
+def _is_optional(tp: Any) -> bool:
+    return typing.get_origin(tp) in (typing.Union, types.UnionType) and type(None) in typing.get_args(tp)
+
+
+def type_name(tp: Any) -> str:
+    """``int``, ``float | None``, ``tuple[int, int]``, ``dict[str, Any]``: the field type as written."""
+    if tp is Any:
+        return "Any"
+    if isinstance(tp, type) and not typing.get_args(tp):
+        return tp.__name__
+    origin, args = typing.get_origin(tp), typing.get_args(tp)
+    if origin in (typing.Union, types.UnionType):
+        return " | ".join("None" if a is type(None) else type_name(a) for a in args)
+    inner = ", ".join("..." if a is Ellipsis else type_name(a) for a in args)
+    return f"{getattr(origin, '__name__', str(origin))}[{inner}]"
+
+
+def _sequence(value: Any, key: str) -> list:
+    if isinstance(value, str):
+        s = value.strip()
+        if s.startswith("(") and s.endswith(")"):
+            s = f"[{s[1:-1]}]"
+        value = load_text(s if s.startswith("[") else f"[{s}]") if s else []
+    if not isinstance(value, list | tuple):
+        value = [value]
+    return list(value)
+
+
+def convert(value: Any, tp: Any, key: str = "value") -> Any:
+    """``value`` as type ``tp`` (a dataclass field's type): text is read as the module docstring says,
+    other values are checked. ValueError naming ``key``, the type expected and the value found."""
+    origin, args = typing.get_origin(tp), typing.get_args(tp)
+
+    def bad(what: str | None = None) -> ValueError:
+        return ValueError(f"config key {key!r}: expected {what or type_name(tp)}, found {value!r}")
+
+    if tp is Any:
+        return parse_literal(value)
+    if origin in (typing.Union, types.UnionType):
+        if value is None or (isinstance(value, str) and value.strip().lower() in NONE_WORDS
+                             and type(None) in args):
+            if type(None) not in args:
+                raise bad()
             return None
-        value = yaml.safe_load(value)
-    if origin is typing.Union or origin is types.UnionType:
-        args = [a for a in typing.get_args(tp) if a is not type(None)]
-        if value is None:
-            return None
-        return _convert(value, args[0], key) if len(args) == 1 else value
+        options = [a for a in args if a is not type(None)]
+        errors = []
+        for option in options:
+            try:
+                return convert(value, option, key)
+            except ValueError as e:
+                errors.append(e)
+        raise errors[0]
     if origin is dict or tp is dict:
+        if isinstance(value, str):
+            value = load_text(value) if value.strip() else {}
+        if value is None:
+            value = {}
         if not isinstance(value, dict):
-            raise ValueError(f"config key {key!r}: expected a mapping, found {value!r}")
-        return dict(value)
-    if origin in (tuple, list):
-        if not isinstance(value, list | tuple):
-            value = [value]
-        args = typing.get_args(tp)
-        inner = args[0] if args else Any
-        items = [_convert(v, inner, key) if inner is not Any and inner is not Ellipsis else v for v in value]
-        return tuple(items) if origin is tuple else items
-    if tp in (int, float, bool, str):
-        if tp is bool and not isinstance(value, bool):
-            raise ValueError(f"config key {key!r}: expected a boolean, found {value!r}")
-        if tp is int and isinstance(value, float) and not value.is_integer():
-            raise ValueError(f"config key {key!r}: expected an integer, found {value!r}")
+            raise bad("a mapping {key: value, ...}")
+        key_tp, value_tp = args if args else (str, Any)
+        return {convert(k, key_tp, key): convert(v, value_tp, f"{key}.{k}") for k, v in value.items()}
+    if origin in (tuple, list) or tp in (tuple, list):
+        items = _sequence(value, key)
+        if origin is tuple and args and (len(args) != 2 or args[1] is not Ellipsis):
+            if len(items) != len(args):
+                raise bad(f"{len(args)} values ({type_name(tp)})")
+            out = [convert(v, a, key) for v, a in zip(items, args, strict=True)]
+        else:
+            inner = args[0] if args else Any
+            out = [convert(v, inner, key) for v in items]
+        return tuple(out) if origin is tuple or tp is tuple else out
+    if tp is bool:
+        if isinstance(value, bool):
+            return value
+        if isinstance(value, str) and value.strip().lower() in TRUE_WORDS + FALSE_WORDS:
+            return value.strip().lower() in TRUE_WORDS
+        raise bad("a boolean (true or false)")
+    if tp is int:
+        if isinstance(value, bool):
+            raise bad("an integer")
+        if isinstance(value, int):
+            return value
+        number = value
+        if isinstance(value, str):
+            try:
+                return int(value.strip())
+            except ValueError:
+                try:
+                    number = float(value.strip())
+                except ValueError:
+                    raise bad("an integer") from None
+        if isinstance(number, float) and number.is_integer():
+            return int(number)
+        raise bad("an integer")
+    if tp is float:
+        if isinstance(value, bool):
+            raise bad("a number")
         try:
-            return tp(value)
-        except (TypeError, ValueError) as e:
-            raise ValueError(f"config key {key!r}: expected {tp.__name__}, found {value!r}") from e
+            return float(value.strip() if isinstance(value, str) else value)
+        except (TypeError, ValueError):
+            raise bad("a number") from None
+    if tp is str:
+        if isinstance(value, _Quoted):
+            return str(value)
+        if isinstance(value, str):
+            return _unquote(value)
+        if isinstance(value, os.PathLike):
+            return os.fspath(value)
+        if isinstance(value, bool):
+            return "true" if value else "false"
+        if isinstance(value, int | float):
+            return str(value)
+        raise bad("text")
     return value
 
 
-def apply_overrides(cfg: T, overrides: dict[str, Any] | list[str] | None) -> T:
+def _unquote(text: str) -> str:
+    # 'text' or "text" is the text inside: how an optional key holds the text none, or a key the empty text.
+    if len(text) >= 2 and text[0] == text[-1] and text[0] in "'\"":
+        return text[1:-1].replace("''", "'") if text[0] == "'" else text[1:-1]
+    return text
+
+
+def format_value(value: Any) -> str:
+    """The text that :func:`convert` reads back as ``value`` for its field: ``none``, ``true``, ``0.5``,
+    ``[1, 8]``, ``{d: 32}``; text as it is, quoted where it would read as None (``'none'``, ``''``)."""
+    if value is None:
+        return "none"
+    if isinstance(value, bool):
+        return "true" if value else "false"
+    if isinstance(value, int | float):
+        return repr(value)
+    if isinstance(value, list | tuple):
+        return "[" + ", ".join(_flow(v) for v in value) + "]"
+    if isinstance(value, dict):
+        return "{" + ", ".join(f"{_flow(k)}: {_flow(v)}" for k, v in value.items()) + "}"
+    text = str(value)
+    if text.strip().lower() in NONE_WORDS or _unquote(text) != text:
+        return "'" + text.replace("'", "''") + "'"
+    return text
+
+
+def _flow(value: Any) -> str:
+    # Inside [...] or {...}: text that would read back as another type, or that YAML's flow syntax
+    # would split or strip, is quoted.
+    if not isinstance(value, str):
+        return format_value(value)
+    special = re.search(r"[\[\]{},:#'\"&*!|>%@`]|^[\s?-]|\s$|^$", value)
+    if parse_literal(value) != value or special:
+        return "'" + value.replace("'", "''") + "'"
+    return value
+
+
+def apply_overrides(cfg: T, overrides: dict[str, Any] | typing.Iterable[str] | None) -> T:
     """Return a copy of the frozen dataclass ``cfg`` with ``overrides`` applied.
 
-    ``overrides`` is a dict or a list of ``"key=value"`` strings (values parsed as YAML scalars).
-    Unknown keys raise ``KeyError`` naming the key and the valid ones.
+    ``overrides`` is a dict or ``"key=value"`` strings; every value is typed by its field
+    (:func:`convert`). Unknown keys raise ``KeyError`` naming the key and the valid ones.
     """
     if not overrides:
         return cfg
-    if isinstance(overrides, list | tuple):
-        parsed = {}
-        for item in overrides:
-            if "=" not in item:
-                raise ValueError(f"override {item!r}: expected key=value")
-            k, v = item.split("=", 1)
-            parsed[k.strip()] = v
-        overrides = parsed
-    fields = {f.name: f for f in dataclasses.fields(cfg)}
+    if not isinstance(overrides, dict):
+        overrides = parse_pairs(overrides)
+    fields = {f.name for f in dataclasses.fields(cfg)}
     hints = typing.get_type_hints(type(cfg))
     changes = {}
     for key, value in overrides.items():
         if key not in fields:
             raise KeyError(f"unknown config key {key!r} for {type(cfg).__name__}; "
-                           f"valid keys: {', '.join(fields)}")
-        changes[key] = _convert(value, hints[key], key)
+                           f"valid keys: {', '.join(sorted(fields))}")
+        changes[key] = convert(value, hints[key], key)
     return dataclasses.replace(cfg, **changes)
 
 
 def to_dict(cfg: Any) -> dict[str, Any]:
     """A JSON-serialisable dict of a dataclass (tuples become lists)."""
     return dataclasses.asdict(cfg)
+
+
+def field_help(cls: type) -> dict[str, str]:
+    """One line of meaning per field of the dataclass ``cls``: its ``metadata["help"]``, else the comment
+    on the line that declares it, else a ``name: meaning`` (or ``a, b: meaning``) line of the class
+    docstring; "" where none says."""
+    out = {f.name: str(f.metadata.get("help", "")) for f in dataclasses.fields(cls)}
+    try:
+        source = inspect.getsource(cls)
+    except (OSError, TypeError):
+        source = ""
+    names, line_of = set(out), {}
+    for tok in tokenize.generate_tokens(io.StringIO(source).readline) if source else ():
+        if tok.type == tokenize.NAME and tok.start[1] == 4 and tok.string in names:
+            line_of.setdefault(tok.start[0], tok.string)
+        elif tok.type == tokenize.COMMENT and tok.start[0] in line_of:
+            name = line_of[tok.start[0]]
+            out[name] = out[name] or tok.string.lstrip("#").strip()
+    entries: list[tuple[list[str], list[str]]] = []  # docstring "a, b: text" lines and their continuations
+    for line in (inspect.getdoc(cls) or "").splitlines():
+        head, sep, text = line.partition(":")
+        keys = [k.strip() for k in head.split(",")]
+        if sep and not line.startswith(" ") and all(k in names for k in keys):
+            entries.append((keys, [text.strip()]))
+        elif entries and line.startswith(" ") and line.strip():
+            entries[-1][1].append(line.strip())
+        else:
+            entries and entries[-1][1].append("\n")
+    for keys, parts in entries:
+        text = " ".join(" ".join(parts).split("\n")[0].split())
+        first = re.split(r"(?<=\.)\s", text, maxsplit=1)[0]
+        for k in keys:
+            out[k] = out[k] or first
+    return out
+
+
+def describe(cfg: Any, prefix: str = "") -> list[tuple[str, str, str, str]]:
+    """``(key, type, value, meaning)`` for every field of the dataclass instance ``cfg``, keys prefixed
+    with ``prefix`` (e.g. ``"preprocess."``): what ``volt3d config keys`` prints."""
+    hints, meaning = typing.get_type_hints(type(cfg)), field_help(type(cfg))
+    return [(prefix + f.name, type_name(hints[f.name]), format_value(getattr(cfg, f.name)), meaning[f.name])
+            for f in dataclasses.fields(cfg)]
 
 
 @dataclass(frozen=True)
@@ -98,50 +337,51 @@ class TrainConfig:
     Training views: ``n_views`` each step, or a count drawn per step from ``n_views_range`` (inclusive).
     The fast path is the default: bf16 autocast, channels-last memory and the fused AdamW
     (``benchmarks/README.md``); ``bf16=false channels_last=false`` gives the plain fp32 path.
+    The comment on each field is its meaning in ``volt3d config keys``.
     """
 
-    model: str = "evolt"
-    preset: str = "small"
-    model_overrides: dict[str, Any] = field(default_factory=dict)
-    data_root: str = ""
-    split_file: str | None = None
-    categories: tuple[str, ...] | None = None
-    out_dir: str = "runs/default"
-    epochs: int = 100
-    max_steps: int | None = None
-    schedule_steps: int | None = None
-    time_budget_minutes: float | None = None
-    batch_size: int = 64
-    lr: float = 1e-4
+    model: str = "evolt"  # registered model name (volt3d.models.list_models())
+    preset: str = "small"  # model and training preset: small | paper
+    model_overrides: dict[str, Any] = field(default_factory=dict)  # model config fields, e.g. {d: 128}
+    data_root: str = ""  # dataset root holding ShapeNetRendering/ and ShapeNetVox32/
+    split_file: str | None = None  # ShapeNet.json-format split; None: ROOT/ShapeNet.json, else the standard
+    categories: tuple[str, ...] | None = None  # taxonomy ids to train on; None: every category of the split
+    out_dir: str = "runs/default"  # run directory: config, metrics.jsonl, checkpoints/
+    epochs: int = 100  # passes over the training split (a cap when max_steps or a time budget is set)
+    max_steps: int | None = None  # stop after this many optimiser steps
+    schedule_steps: int | None = None  # horizon of the LR schedule; None: max_steps, else epochs × steps
+    time_budget_minutes: float | None = None  # stop cleanly after this many minutes, then validate
+    batch_size: int = 64  # objects per optimiser step (per process under torchrun)
+    lr: float = 1e-4  # peak AdamW learning rate
     lr_scale: dict[str, float] = field(default_factory=dict)  # name prefix -> LR multiplier, e.g. {head: 3}
-    min_lr_ratio: float = 0.01
-    weight_decay: float = 0.05
-    warmup_steps: int = 1000
-    schedule: str = "cosine"
-    grad_clip: float | None = 1.0
-    grad_accum: int = 1
-    loss: str = "bce"
-    n_views: int = 8
-    n_views_range: tuple[int, int] | None = None
-    val_views: int = 8
+    min_lr_ratio: float = 0.01  # the cosine schedule ends at lr × min_lr_ratio
+    weight_decay: float = 0.05  # AdamW decoupled weight decay, on matrices and kernels only
+    warmup_steps: int = 1000  # linear LR warm-up steps
+    schedule: str = "cosine"  # LR after warm-up: cosine | constant
+    grad_clip: float | None = 1.0  # max gradient norm; None: no clipping
+    grad_accum: int = 1  # micro-batches accumulated per optimiser step
+    loss: str = "bce"  # bce | dice | bce+dice (volt3d.losses)
+    n_views: int = 8  # training views per object (when n_views_range is None)
+    n_views_range: tuple[int, int] | None = None  # [lo, hi]: a view count drawn per step, inclusive
+    val_views: int = 8  # views per object at validation
     val_every: int = 1  # epochs between validations (and checkpoints); always after the last step
     val_every_steps: int | None = None  # also validate (and checkpoint) every this many optimiser steps
-    val_max_objects: int | None = None
-    thresholds: tuple[float, ...] = (0.2, 0.3, 0.4, 0.5)
+    val_max_objects: int | None = None  # validate on the first N val objects only
+    thresholds: tuple[float, ...] = (0.2, 0.3, 0.4, 0.5)  # occupancy thresholds of the val IoU
     bf16: bool = True  # bf16 autocast (ignored, with a warning, where the device has no native bf16)
     channels_last: bool = True  # channels-last images and 2-D conv kernels
     compile: bool | None = None  # torch.compile the model; None: only runs of >= COMPILE_MIN_STEPS steps
-    device: str = "auto"
+    device: str = "auto"  # auto (cuda if available; LOCAL_RANK under torchrun) | cpu | cuda | cuda:K
     threads: int | None = None  # intra-op CPU threads; None: one per core left free by other processes
-    num_workers: int = 2
+    num_workers: int = 2  # DataLoader worker processes (--workers)
     cache_dir: str | None = None  # decoded renders kept here as uint8 .npy, memory-mapped (ShapeNetR2N2)
-    seed: int = 0
-    max_nonfinite: int = 5
-    log_every: int = 10
-    ckpt_every_steps: int | None = None
-    tensorboard: bool = True
-    progress: bool = True
-    preprocess: dict[str, Any] = field(default_factory=dict)
+    seed: int = 0  # seed of the model's initialisation, the data order, views and augmentations
+    max_nonfinite: int = 5  # abort after this many non-finite steps in a row
+    log_every: int = 10  # steps between training records in metrics.jsonl
+    ckpt_every_steps: int | None = None  # also write checkpoints/last every this many steps
+    tensorboard: bool = True  # write TensorBoard scalars to RUN/tensorboard
+    progress: bool = True  # progress bar (off when stderr is not a terminal or with -q)
+    preprocess: dict[str, Any] = field(default_factory=dict)  # PreprocessConfig fields, e.g. {crop_size: 128}
 
     def __post_init__(self):
         if self.schedule not in ("cosine", "constant"):
@@ -151,7 +391,7 @@ class TrainConfig:
             lo, hi = self.n_views_range
             if not 1 <= lo <= hi:
                 raise ValueError(f"config key 'n_views_range': expected [lo, hi] with 1 <= lo <= hi, "
-                                 f"found {self.n_views_range}")
+                                 f"found {list(self.n_views_range)}")
         if self.val_every_steps is not None and self.val_every_steps < 1:
             raise ValueError(f"config key 'val_every_steps': expected >= 1 or None, "
                              f"found {self.val_every_steps}")
@@ -186,44 +426,64 @@ def train_config(preset: str = "small") -> TrainConfig:
 _DICT_KEYS = ("model_overrides", "preprocess", "lr_scale")
 
 
+def read_config_file(path: str | os.PathLike) -> dict[str, Any]:
+    """The mapping of a YAML config file, its scalars as text (typed later, by field: see the module
+    docstring). FileNotFoundError or ValueError naming the file."""
+    path = Path(path)
+    if not path.is_file():
+        raise FileNotFoundError(f"config file {path} not found")
+    try:
+        data = load_text(path.read_text())
+    except ValueError as e:
+        raise ValueError(f"config file {path}: {e}") from None
+    if data in (None, ""):
+        return {}
+    if not isinstance(data, dict):
+        raise ValueError(f"config file {path}: expected a mapping of keys to values, "
+                         f"found {type(data).__name__}")
+    return data
+
+
+def _known(value: Any) -> Any:
+    # Values already typed (a config's own mappings) are marked, so that merging new entries into
+    # them and typing the result again leaves them as they are.
+    if isinstance(value, dict):
+        return {k: _known(v) for k, v in value.items()}
+    if isinstance(value, list | tuple):
+        return [_known(v) for v in value]
+    return _Quoted(value) if isinstance(value, str) else value
+
+
 def load_train_config(base: TrainConfig | None = None, config_file: str | Path | None = None,
-                      overrides: dict[str, Any] | list[str] | None = None) -> TrainConfig:
+                      overrides: dict[str, Any] | typing.Iterable[str] | None = None) -> TrainConfig:
     """``base`` (default: the preset named by the file or overrides, else ``small``), then the YAML
     ``config_file``, then ``overrides`` (``key=value`` strings or a dict). Dotted keys reach into the
     mapping fields, e.g. ``model_overrides.depth=2`` or ``preprocess.flip=false``; mappings merge."""
     layers: list[dict[str, Any]] = []
     if config_file is not None:
-        path = Path(config_file)
-        if not path.is_file():
-            raise FileNotFoundError(f"config file {path} not found")
-        data = yaml.safe_load(path.read_text()) or {}
-        if not isinstance(data, dict):
-            raise ValueError(f"config file {path}: expected a mapping of keys to values, "
-                             f"found {type(data).__name__}")
-        layers.append(data)
-    if isinstance(overrides, list | tuple):
-        parsed = {}
-        for item in overrides:
-            if "=" not in item:
-                raise ValueError(f"override {item!r}: expected key=value")
-            k, v = item.split("=", 1)
-            parsed[k.strip()] = yaml.safe_load(v)
-        overrides = parsed
+        layers.append(read_config_file(config_file))
+    if overrides is not None and not isinstance(overrides, dict):
+        overrides = parse_pairs(overrides)
     layers.append(dict(overrides or {}))
     if base is None:
         preset = next((layer["preset"] for layer in reversed(layers) if "preset" in layer), "small")
-        base = train_config(preset)
+        base = train_config(convert(preset, str, "preset"))
     cfg = base
     for layer in layers:
         flat: dict[str, Any] = {}
         for key, value in layer.items():
             head, _, sub = key.partition(".")
-            if sub and head in _DICT_KEYS:
-                flat.setdefault(head, dict(getattr(cfg, head)))[sub] = value
-            elif head in _DICT_KEYS and sub == "":
-                if not isinstance(value, dict):
-                    raise ValueError(f"config key {key!r}: expected a mapping, found {value!r}")
-                flat[head] = {**flat.get(head, getattr(cfg, head)), **value}
+            if head in _DICT_KEYS and (sub or key == head):
+                merged = flat.get(head, _known(getattr(cfg, head)))
+                if sub:
+                    merged = {**merged, sub: value}
+                else:
+                    mapping = load_text(value) if isinstance(value, str) and value.strip() else value or {}
+                    if not isinstance(mapping, dict):
+                        raise ValueError(f"config key {key!r}: expected a mapping {{key: value, ...}}, "
+                                         f"found {value!r}")
+                    merged = {**merged, **mapping}
+                flat[head] = merged
             else:
                 flat[key] = value
         cfg = apply_overrides(cfg, flat)

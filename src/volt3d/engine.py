@@ -18,6 +18,7 @@ import contextlib
 import dataclasses
 import importlib.util
 import json
+import logging
 import math
 import random
 import shlex
@@ -44,6 +45,8 @@ from volt3d.fast import bf16_supported, channels_last_views, to_channels_last
 from volt3d.losses import get_loss
 from volt3d.models import create_model
 from volt3d.threads import ThreadGovernor, configure_threads, loader_worker_init
+
+logger = logging.getLogger(__name__)
 
 
 def _key_seed(*key: int) -> int:
@@ -414,7 +417,7 @@ def train(cfg: TrainConfig, *, resume: bool = False, command: str | Sequence[str
     if resumed:
         state = LoopState(**load_training_state(last, model, optimizer, map_location=info.device))
     elif resume and info.main:
-        print(f"volt3d train: no checkpoint in {last}; starting afresh")
+        logger.info(f"no checkpoint in {last}: starting afresh")
     if info.main:
         run.mkdir(parents=True, exist_ok=True)
         _write_run_files(run, cfg, command, resumed)
@@ -499,8 +502,8 @@ def train(cfg: TrainConfig, *, resume: bool = False, command: str | Sequence[str
         if log is not None and val:
             log({"split": "val", "step": s.step, "epoch": s.epoch, "val_iou": val,
                  "val_iou_best_threshold": max(val.values())})
-            bar.write(f"epoch {s.epoch} step {s.step}: val IoU "
-                      + " ".join(f"{t}:{v:.4f}" for t, v in val.items()))
+            logger.info(f"epoch {s.epoch} step {s.step}: val IoU "
+                        + " ".join(f"{t}:{v:.4f}" for t, v in val.items()))
         checkpoint(s, val)
 
     def done(s: LoopState) -> str | None:

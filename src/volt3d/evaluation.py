@@ -4,11 +4,15 @@ The threshold is chosen on val and applied to test; IoU (sample-weighted and cla
 thresholds (labelled, for published numbers only) and F-Score@1 % per number of views and per category.
 The loop itself is :func:`volt3d.engine.predict`.
 
+Under ``torchrun`` each process scores its own block of the objects (``distributed.shard``) and the
+per-object scores are gathered, so every rank holds the results of all; rank 0 writes them.
+
 Shapes, once: B objects, M views; probabilities and voxels (B, 32, 32, 32).
 """
 
 from __future__ import annotations
 
+import logging
 import multiprocessing
 import warnings
 from collections.abc import Sequence
@@ -22,8 +26,10 @@ from volt3d.checkpoint import atomic_write_json, load_model, pretrained_name, up
 from volt3d.config import apply_overrides
 from volt3d.data.r2n2 import ShapeNetR2N2, load_split, rendering_dir, rendering_names, split_items
 from volt3d.data.transforms import Preprocess, PreprocessConfig
-from volt3d.distributed import setup_distributed
+from volt3d.distributed import DistInfo, gather, setup_distributed, shard
 from volt3d.engine import _loader, _split_file, predict
+
+logger = logging.getLogger(__name__)
 
 EVAL_VIEWS = (1, 2, 3, 4, 5, 8, 12, 16, 20, 24)
 
@@ -60,6 +66,9 @@ def evaluate(checkpoint: str | Path, data_root: str | Path, split_file: str | Pa
        sample-weighted test IoU (labelled: it peeks at test, for comparison with published numbers only),
        F-Score@1 % at the val threshold (``metrics.fscore``; in ``fscore_workers`` processes, on the first
        ``fscore_max_objects`` test objects if given), all per category too.
+
+    Under ``torchrun``, each process evaluates its block of the objects; every process returns the
+    whole results, rank 0 alone writes them. ``progress``: progress bars (rank 0).
     """
     info = setup_distributed(device)
     model, meta = load_model(checkpoint, map_location=info.device)
@@ -80,9 +89,11 @@ def evaluate(checkpoint: str | Path, data_root: str | Path, split_file: str | Pa
     if split_items(entries, "val", categories):
         val_set = ShapeNetR2N2(split="val", n_views=val_views, **common)
         _check_views(val_set, [val_views])
-        ious = np.concatenate([metrics.iou_batch(p, v, thresholds) for p, v, _ in
-                               predict(model, _loader(val_set, **loader_kw), **run_kw,
-                                       progress=f"val @{val_views} views" if progress else None)])
+        mine = shard(len(val_set), info.rank, info.world)
+        ious = [metrics.iou_batch(p, v, thresholds) for p, v, _ in
+                predict(model, _loader(val_set, indices=mine, **loader_kw), **run_kw,
+                        progress=f"val @{val_views} views" if progress else None)]
+        ious = _gathered(info, ious, (0, len(thresholds)))
         threshold, source = metrics.choose_threshold(ious, thresholds), "val"
         val_iou = {str(t): float(x) for t, x in zip(thresholds, ious.mean(0), strict=True)}
     else:
@@ -98,16 +109,19 @@ def evaluate(checkpoint: str | Path, data_root: str | Path, split_file: str | Pa
         for m in views:
             test_set = ShapeNetR2N2(split="test", n_views=m, **common)
             _check_views(test_set, [m])
+            mine = shard(len(test_set), info.rank, info.world)
             ious, fs, tax = [], [], []
-            for p, v, t in predict(model, _loader(test_set, **loader_kw), **run_kw,
+            for p, v, t in predict(model, _loader(test_set, indices=mine, **loader_kw), **run_kw,
                                    progress=f"test @{m} views" if progress else None):
                 ious.append(metrics.iou_batch(p, v, eval_t))
-                keep = len(p) if fscore_max_objects is None else max(0, fscore_max_objects - len(tax))
+                first = mine.start + len(tax)  # index of p[0] among all test objects
+                keep = len(p) if fscore_max_objects is None else max(0, fscore_max_objects - first)
                 if keep:
                     fs.append(_fscores(pool, p[:keep].numpy(), v[:keep].numpy(), threshold))
                 tax += t
-            ious = np.concatenate(ious)
-            fs = np.concatenate([f.result() if hasattr(f, "result") else f for f in fs] or [np.zeros(0)])
+            ious = _gathered(info, ious, (0, len(eval_t)))
+            fs = _gathered(info, [f.result() if hasattr(f, "result") else f for f in fs], (0,))
+            tax = [t for part in gather(info, tax) for t in part]
             s_iou = metrics.summarize(ious[:, ti], tax)
             s_f = metrics.summarize(fs, tax[: len(fs)]) if len(fs) else {"overall": None, "class_mean": None,
                                                                          "per_category": {}}
@@ -120,10 +134,11 @@ def evaluate(checkpoint: str | Path, data_root: str | Path, split_file: str | Pa
                 "per_category": {c: {"name": names.get(c, c), "n": d["n"], "iou": d["mean"],
                                      "fscore": s_f["per_category"].get(c, {}).get("mean")}
                                  for c, d in s_iou["per_category"].items()}}
-            if progress:
+            if info.main:
                 r = per_view[str(m)]
-                print(f"views {m:>2}: IoU {r['iou']:.4f} (class mean {r['iou_class_mean']:.4f}, max over "
-                      f"thresholds {r['iou_max_over_thresholds']:.4f}), F-Score@1% {r['fscore']:.4f}")
+                fscore = "none" if r["fscore"] is None else f"{r['fscore']:.4f}"
+                logger.info(f"views {m:>2}: IoU {r['iou']:.4f} (class mean {r['iou_class_mean']:.4f}, "
+                            f"max over thresholds {r['iou_max_over_thresholds']:.4f}), F-Score@1% {fscore}")
     finally:
         if pool is not None:
             pool.shutdown()
@@ -131,6 +146,8 @@ def evaluate(checkpoint: str | Path, data_root: str | Path, split_file: str | Pa
     results = {"model": meta["model"], "checkpoint": str(checkpoint), "threshold": threshold,
                "threshold_source": source, "thresholds": list(thresholds), "val_views": val_views,
                "val_iou": val_iou, "data_root": str(data_root), "per_view": per_view}
+    if not info.main:
+        return results
     if source == "val" and pretrained_name(checkpoint) is None:  # a shipped model is never rewritten
         try:
             update_meta(checkpoint, threshold=threshold, threshold_source="val",
@@ -143,6 +160,12 @@ def evaluate(checkpoint: str | Path, data_root: str | Path, split_file: str | Pa
 
     (out / "results.md").write_text(results_tables(results) + "\n")
     return results
+
+
+def _gathered(info: DistInfo, parts: list[np.ndarray], empty: tuple[int, ...]) -> np.ndarray:
+    """This rank's per-object arrays, concatenated, then gathered from every rank in rank order."""
+    mine = np.concatenate(parts) if parts else np.zeros(empty)
+    return np.concatenate(gather(info, mine))
 
 
 def eval_dir(checkpoint: str | Path) -> Path:

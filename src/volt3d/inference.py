@@ -147,13 +147,17 @@ class Reconstructor:
         return self.predict(self.model_input(self.prepare(images, masks, framing=framing)))
 
 
-def load(checkpoint: str | os.PathLike, *, device: str | torch.device = "cpu",
+def load(checkpoint: str | os.PathLike, *, device: str | torch.device = "auto",
          max_views: int = MAX_VIEWS, fast: bool = True, compile: bool = False) -> Reconstructor:
     """The :class:`Reconstructor` of a checkpoint (directory, ``.safetensors`` + ``.json``, run
-    directory, or a legacy ``.pth`` read with ``weights_only=True``). Everything needed (model
-    name, preset, overrides, input size, preprocessing, threshold) comes from the checkpoint;
-    ``fast`` and ``compile``: see :class:`Reconstructor`."""
+    directory, a legacy ``.pth`` read with ``weights_only=True``, or a shipped model's name such as
+    ``evolt-small``). Everything needed (model name, preset, overrides, input size, preprocessing,
+    threshold) comes from the checkpoint; ``device``: "auto" (a GPU where there is one), "cpu", "cuda",
+    "cuda:K" (``volt3d.distributed.pick_device``); ``fast`` and ``compile``: see :class:`Reconstructor`."""
     from volt3d.checkpoint import load_model
+    from volt3d.distributed import resolve_device
+
+    device = resolve_device(device)
 
     model, meta = load_model(checkpoint, map_location=device)
     return Reconstructor(model, meta, device=device, max_views=max_views, fast=fast, compile=compile)

@@ -1,4 +1,4 @@
-"""``volt3d data {generate,check,show}``: argument parsing only."""
+"""``volt3d data {generate,check,show,gap}``: argument parsing only."""
 
 from __future__ import annotations
 
@@ -8,7 +8,7 @@ from pathlib import Path
 
 
 def _generate(args: argparse.Namespace) -> int:
-    from volt3d.data.procedural.generate import generate_dataset, per_category_for_train
+    from volt3d.data.procedural.generate import GeneratorConfig, generate_dataset, per_category_for_train
 
     per_category = args.per_category
     if args.train_per_category is not None:
@@ -19,29 +19,49 @@ def _generate(args: argparse.Namespace) -> int:
         seed=args.seed,
         workers=args.workers,
         categories=args.categories,
-        progress=not args.quiet,
+        progress=args.progress,
+        config=GeneratorConfig(args.shapes or args.generator, args.materials or args.generator),
     )
     print(f"wrote {out}")
     return 0
 
 
+def _root(args: argparse.Namespace) -> Path:
+    # The dataset root, positional (as before) or --data, as every other command spells it.
+    if args.root is not None and args.data is not None and args.root != args.data:
+        raise ValueError(f"two dataset roots: {args.root} and --data {args.data}; give one")
+    if args.root is None and args.data is None:
+        raise ValueError("no dataset root: pass ROOT (or --data ROOT)")
+    return args.root or args.data
+
+
 def _check(args: argparse.Namespace) -> int:
     from volt3d.data.check import check_dataset
 
-    problems = check_dataset(args.root, split_file=args.split_file, progress=not args.quiet)
+    root = _root(args)
+    problems = check_dataset(root, split_file=args.split_file, progress=args.progress)
     for problem in problems:
         print(problem)
     if problems:
-        print(f"{len(problems)} problem(s) in {args.root}", file=sys.stderr)
+        print(f"{len(problems)} problem(s) in {root}", file=sys.stderr)
         return 1
-    print(f"{args.root}: no problems")
+    print(f"{root}: no problems")
     return 0
 
 
 def _show(args: argparse.Namespace) -> int:
     from volt3d.data.show import contact_sheet
 
-    print(f"wrote {contact_sheet(args.root, args.model_id, args.out)}")
+    print(f"wrote {contact_sheet(_root(args), args.model_id, args.out)}")
+    return 0
+
+
+def _gap(args: argparse.Namespace) -> int:
+    from volt3d.data.gap import gap_report
+
+    paths = gap_report(args.real, args.procedural, args.out, per_category=args.per_category,
+                       categories=args.categories)
+    print("wrote " + ", ".join(str(p) for p in paths.values()))
     return 0
 
 
@@ -71,7 +91,7 @@ def register(subparsers: argparse._SubParsersAction) -> None:
                       help="size the set by its training split: the fewest objects per category with N in "
                            "train (2000 gives 2,857 per category, 37,141 in all: the ShapeNet-R2N2 scale)")
     gen.add_argument("--seed", type=int, default=0, metavar="S", help="random seed (default: 0)")
-    gen.add_argument("--workers", type=int, default=1, metavar="W", help="worker processes (default: 1)")
+    gen.add_argument("--workers", type=int, default=2, metavar="N", help="worker processes (default: 2)")
     gen.add_argument(
         "--categories",
         nargs="+",
@@ -79,7 +99,15 @@ def register(subparsers: argparse._SubParsersAction) -> None:
         metavar="CAT",
         help="restrict to these categories (taxonomy ids or names, e.g. chair 04379243); default: all 13",
     )
-    gen.add_argument("--quiet", action="store_true", help="no progress bar")
+    gen.add_argument("--generator", choices=("v1", "v2"), default="v1",
+                     help="generator version of both shapes and materials (default: v1, the generator of the "
+                          "shipped set, byte for byte); see docs/generator.md")
+    gen.add_argument("--shapes", choices=("v1", "v2"), default=None,
+                     help="shape grammars only, overriding --generator (v2: office, club and rocking chairs, "
+                          "sectional sofas, more lamps, aeroplanes, cars, boats, benches, tables)")
+    gen.add_argument("--materials", choices=("v1", "v2"), default=None,
+                     help="materials only, overriding --generator (v2: wood, fabric, leather and metal "
+                          "textures, flat coloured parts, per-material highlights)")
     gen.set_defaults(func=_generate)
 
     chk = sub.add_parser(
@@ -90,7 +118,9 @@ def register(subparsers: argparse._SubParsersAction) -> None:
         "out of range, ids in the split but not on disk. Prints one line per problem and exits 1 if "
         "there is any, 0 otherwise.",
     )
-    chk.add_argument("root", type=Path, help="dataset root holding ShapeNetRendering/ and ShapeNetVox32/")
+    chk.add_argument("root", type=Path, nargs="?", help="dataset root holding ShapeNetRendering/ and "
+                     "ShapeNetVox32/ (or --data ROOT)")
+    chk.add_argument("--data", type=Path, default=None, metavar="ROOT", help="the dataset root, as a flag")
     chk.add_argument(
         "--split-file",
         type=Path,
@@ -99,7 +129,6 @@ def register(subparsers: argparse._SubParsersAction) -> None:
         help="ShapeNet.json-format split (default: ROOT/ShapeNet.json if present, else the packaged "
         "standard split)",
     )
-    chk.add_argument("--quiet", action="store_true", help="no progress bar")
     chk.set_defaults(func=_check)
 
     show = sub.add_parser(
@@ -108,7 +137,26 @@ def register(subparsers: argparse._SubParsersAction) -> None:
         description="Write a contact sheet of one object: its renders, its voxels drawn from the "
         "camera of view 00, and view 00 with the projected voxel outline and silhouette IoU.",
     )
-    show.add_argument("root", type=Path, help="dataset root")
+    show.add_argument("root", type=Path, nargs="?", help="dataset root (or --data ROOT)")
+    show.add_argument("--data", type=Path, default=None, metavar="ROOT", help="the dataset root, as a flag")
     show.add_argument("model_id", metavar="MODEL_ID", help="model id, or TAXONOMY_ID/MODEL_ID if ambiguous")
     show.add_argument("--out", type=Path, required=True, help="output PNG path, e.g. sheet.png")
     show.set_defaults(func=_show)
+
+    gap = sub.add_parser(
+        "gap",
+        help="measure the procedural-to-real domain gap (table, JSON, figure)",
+        description="Per object and per category: image statistics of the renders (size, coverage, "
+        "grey level and spread, coloured fraction, texture, partial alpha), silhouette complexity and "
+        "voxel shape statistics, real beside procedural. Writes OUT/gap.json, OUT/gap.md and "
+        "OUT/gap.png (real views beside procedural ones).",
+    )
+    gap.add_argument("--real", type=Path, required=True, metavar="ROOT", help="root of the real objects")
+    gap.add_argument("--procedural", type=Path, nargs="+", required=True, metavar="ROOT",
+                     help="procedural root(s); the figure uses the first")
+    gap.add_argument("--out", type=Path, required=True, help="output directory")
+    gap.add_argument("--per-category", type=int, default=20, metavar="N",
+                     help="objects read per category of each procedural root, in sorted order (default: 20)")
+    gap.add_argument("--categories", nargs="+", default=None, metavar="CAT",
+                     help="restrict to these categories (ids or names); default: those of --real")
+    gap.set_defaults(func=_gap)

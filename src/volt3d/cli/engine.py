@@ -4,21 +4,25 @@ from __future__ import annotations
 
 import argparse
 import json
+import logging
 import shlex
 import time
 from pathlib import Path
+
+logger = logging.getLogger("volt3d.cli")
 
 # volt3d.evaluation.EVAL_VIEWS, repeated so that building the parser does not import torch.
 EVAL_VIEWS = (1, 2, 3, 4, 5, 8, 12, 16, 20, 24)
 
 TRAIN_EPILOG = """\
 Configuration, in order: the training preset named by --preset (small | paper), the run's saved
-config.json when resuming, --config FILE.yaml, the flags above, then KEY=VALUE overrides (values
-parsed as YAML). Dotted keys reach into mappings: model_overrides.enc_layers=6,
-preprocess.horizontal_flip=false.
-Keys: see volt3d.config.TrainConfig, e.g. batch_size lr weight_decay warmup_steps schedule grad_clip
-grad_accum n_views n_views_range=[1,8] val_views val_every bf16 channels_last compile num_workers seed.
-Under torchrun (torchrun --nproc_per_node N -m volt3d.cli train ...) the run uses DDP.
+config.json when resuming, --config FILE.yaml, the flags above, then KEY=VALUE overrides. Each value
+takes the type of its key (volt3d config keys lists them all, with their types, defaults and
+meanings): out_dir=0123 stays the text '0123'; lists as [1,8]; none for an optional key.
+Dotted keys reach into mappings: model_overrides.enc_layers=6, preprocess.horizontal_flip=false.
+--print-config prints the resolved configuration (as config.yaml) and exits.
+Under torchrun (torchrun --nproc_per_node N -m volt3d.cli train ...) the run uses DDP, each process on
+the GPU of its LOCAL_RANK (with --device auto).
 """
 
 
@@ -33,43 +37,49 @@ def _views(text: str) -> list[int]:
 
 
 def _train_config(args: argparse.Namespace):
-    from volt3d.config import TrainConfig, apply_overrides, load_train_config, train_config
+    from volt3d.config import (
+        TrainConfig,
+        apply_overrides,
+        load_train_config,
+        parse_pairs,
+        read_config_file,
+        train_config,
+    )
 
     flags = {"model": args.model, "preset": args.preset, "data_root": args.data, "out_dir": args.out,
              "split_file": args.split_file, "epochs": args.epochs, "max_steps": args.max_steps,
-             "time_budget_minutes": args.time_budget, "device": args.device, "threads": args.threads}
+             "time_budget_minutes": args.time_budget, "device": args.device, "threads": args.threads,
+             "num_workers": args.workers}
     flags = {k: v for k, v in flags.items() if v is not None}
-    saved = Path(args.out) / "config.json"
-    if args.resume and saved.is_file():
+    if not args.progress:
+        flags["progress"] = False
+    pairs = parse_pairs(args.overrides)
+    in_file = read_config_file(args.config) if args.config else {}
+    out = args.out or pairs.get("out_dir") or in_file.get("out_dir")
+    if out is None and not args.print_config:
+        raise ValueError("no run directory: pass --out RUN (e.g. --out runs/evolt)")
+    saved = Path(out) / "config.json" if out else None
+    if args.resume and saved is not None and saved.is_file():
         base = apply_overrides(TrainConfig(), json.loads(saved.read_text()))
     else:
         base = None
         if args.preset is not None:
             base = train_config(args.preset)
-    cfg = load_train_config(base, args.config, {**flags, **_pairs(args.overrides)})
-    if not cfg.data_root:
+    cfg = load_train_config(base, args.config, {**flags, **pairs})
+    if not cfg.data_root and not args.print_config:
         raise ValueError("no data root: pass --data ROOT (a ShapeNet-R2N2 layout, e.g. written by "
                          "volt3d data generate)")
     return cfg
 
 
-def _pairs(items: list[str]) -> dict:
-    import yaml
-
-    out = {}
-    for item in items:
-        if "=" not in item:
-            raise ValueError(f"override {item!r}: expected KEY=VALUE")
-        k, v = item.split("=", 1)
-        out[k.strip()] = yaml.safe_load(v)
-    return out
+_NOT_RECORDED = ("func", "command", "debug", "verbose", "quiet", "progress", "print_config")
 
 
 def _command(name: str, args: argparse.Namespace, positional: tuple[str, ...] = ()) -> str:
     """The command line that reproduces ``args`` (written to the run's command.txt)."""
     parts = ["volt3d", name]
     for key, value in vars(args).items():
-        if key in ("func", "command", "debug") or value is None or value is False:
+        if key in _NOT_RECORDED or key.startswith("_") or value is None or value is False:
             continue
         if key in positional:
             parts += [str(v) for v in (value if isinstance(value, list) else [value])]
@@ -91,9 +101,16 @@ def _threads(args: argparse.Namespace) -> None:
 
 
 def cmd_train(args: argparse.Namespace) -> int:
+    cfg = _train_config(args)
+    if args.print_config:
+        import yaml
+
+        from volt3d.config import to_dict
+
+        print(yaml.safe_dump(json.loads(json.dumps(to_dict(cfg))), sort_keys=False), end="")
+        return 0
     from volt3d.engine import train
 
-    cfg = _train_config(args)
     command = _command("train", args, positional=("overrides",))
     run = train(cfg, resume=args.resume, command=command)
     print(f"run directory: {run}")
@@ -105,22 +122,30 @@ def cmd_evaluate(args: argparse.Namespace) -> int:
 
     _threads(args)
     results = evaluate(args.checkpoint, args.data, split_file=args.split_file, views=args.views, out=args.out,
-                       val_views=args.val_views, batch_size=args.batch_size, num_workers=args.num_workers,
+                       val_views=args.val_views, batch_size=args.batch_size, num_workers=args.workers,
                        device=args.device, bf16=args.bf16, fscore_max_objects=args.fscore_max_objects,
-                       fscore_workers=args.fscore_workers, progress=not args.quiet)
+                       fscore_workers=args.fscore_workers, progress=args.progress)
     out = args.out or eval_dir(args.checkpoint)
-    print(f"threshold {results['threshold']} (chosen on {results['threshold_source']}); "
+    print(f"{args.checkpoint}: threshold {results['threshold']} (chosen on {results['threshold_source']}); "
           f"wrote {out}/results.json and results.md")
     return 0
 
 
 def cmd_analyze(args: argparse.Namespace) -> int:
-    from volt3d.analysis import analyze_checkpoints
+    from volt3d.analysis import analysis_dir, analyze_checkpoints
 
+    if args.legacy_checkpoints:
+        from volt3d.cli import logger
+
+        logger.warning("a checkpoint given without --checkpoint is deprecated and will be an error in the "
+                       "next release: use volt3d analyze --checkpoint CKPT [CKPT ...]")
+    checkpoints = [*(args.checkpoint or []), *args.legacy_checkpoints] or ["evolt-small"]
     _threads(args)
-    result = analyze_checkpoints(args.checkpoints, args.data, args.out, device=args.device,
-                                 split_file=args.split_file, n_objects=args.objects, n_views=args.views)
-    print(f"wrote {len(result['figures'])} figures and analysis.json to {args.out}")
+    out = Path(args.out) if args.out else analysis_dir(checkpoints)
+    result = analyze_checkpoints(checkpoints, args.data, out, device=args.device, split_file=args.split_file,
+                                 n_objects=args.objects, n_views=args.views, batch_size=args.batch_size,
+                                 progress=args.progress)
+    print(f"wrote {len(result['figures'])} figures and analysis.json to {out}")
     return 0
 
 
@@ -146,12 +171,14 @@ DEMO_CAP_MINUTES = 20.0
 
 def run_demo(out: Path, *, per_category: int = 40, steps: int = DEMO_STEPS, minutes: float = DEMO_CAP_MINUTES,
              workers: int = 2, seed: int = 0, views: tuple[int, ...] = EVAL_VIEWS, progress: bool = True,
-             **train_overrides) -> Path:
+             device: str = "auto", unseen_per_category: int | None = None, **train_overrides) -> Path:
     """The demo's steps, each skipped when its output exists (so a rerun resumes): returns report.html.
 
     Training is budgeted by optimiser ``steps``, so the result does not depend on how busy the machine
     is; ``minutes`` is only a cap, set well above the time the steps take on an idle 2-core machine
-    (the LR schedule follows the steps unless the run falls below about half that speed)."""
+    (the LR schedule follows the steps unless the run falls below about half that speed).
+    ``unseen_per_category``: objects per category of the comparison with the shipped model (default
+    UNSEEN_PER_CATEGORY; 0: no comparison)."""
     from volt3d.config import load_train_config
     from volt3d.data.check import check_dataset
     from volt3d.data.procedural.generate import generate_dataset
@@ -160,7 +187,7 @@ def run_demo(out: Path, *, per_category: int = 40, steps: int = DEMO_STEPS, minu
 
     out.mkdir(parents=True, exist_ok=True)
     data, run = out / "data", out / "evolt-small"
-    step = _stepper(progress)
+    step = _stepper()
     step(f"1/6 procedural ShapeNet: 13 categories × {per_category} objects in {data}")
     generate_dataset(data, per_category=per_category, seed=seed, workers=workers, progress=progress)
     problems = check_dataset(data)
@@ -171,22 +198,26 @@ def run_demo(out: Path, *, per_category: int = 40, steps: int = DEMO_STEPS, minu
     cfg = load_train_config(None, None, {"model": "evolt", "preset": "small", "data_root": str(data),
                                          "out_dir": str(run), "max_steps": steps,
                                          "time_budget_minutes": minutes, "seed": seed,
-                                         "num_workers": workers, "progress": progress,
+                                         "num_workers": workers, "progress": progress, "device": device,
                                          **DEMO_TRAIN, **train_overrides})
     train(cfg, resume=True, command=f"volt3d demo --out {shlex.quote(str(out))}")
     best = run / "checkpoints" / "best"
     results = eval_dir(best) / "results.json"
     step(f"3/6 evaluate at {','.join(map(str, views))} views -> {results}")
     if not results.is_file():
-        evaluate(best, data, views=views, num_workers=workers, fscore_workers=workers, progress=progress)
-    compare = _compare_with_shipped(out, best, per_category, views, workers, progress, step)
+        evaluate(best, data, views=views, num_workers=workers, fscore_workers=workers, device=device,
+                 progress=progress)
+    unseen = UNSEEN_PER_CATEGORY if unseen_per_category is None else unseen_per_category
+    compare = _compare_with_shipped(out, best, per_category, views, workers, progress, step, device=device,
+                                    unseen=unseen) if unseen > 0 else []
     step(f"4/6 analyze -> {run / 'analysis'}")
     if not (run / "analysis" / "analysis.json").is_file():
         from volt3d.analysis import analyze_checkpoints
 
-        analyze_checkpoints([best], data, run / "analysis", n_views=max(views))
+        analyze_checkpoints([best], data, run / "analysis", n_views=max(views), device=device,
+                            progress=progress)
     step("5/6 export one test reconstruction")
-    _export_example(best, data, run, max(views))
+    _export_example(best, data, run, max(views), device=device)
     step("6/6 report")
     from volt3d.report import write_report
 
@@ -199,9 +230,9 @@ UNSEEN_PER_CATEGORY = 8
 
 
 def _compare_with_shipped(out: Path, best: Path, per_category: int, views, workers: int, progress: bool,
-                          step) -> list[Path]:
+                          step, *, device: str = "auto", unseen: int = UNSEEN_PER_CATEGORY) -> list[Path]:
     """Score the demo's model and the shipped ``evolt-small`` on the same objects, unseen by both: the first
-    UNSEEN_PER_CATEGORY objects of each category of the shipped model's test split whose index is at least
+    ``unseen`` objects of each category of the shipped model's test split whose index is at least
     ``per_category`` (the demo's objects are indices 0 .. per_category - 1 of the same generator, so with
     the same seed most of them are in the shipped model's training split). Each model keeps its own val
     threshold. Returns the two run-like directories (``eval/results.json``, ``command.txt``) for the report;
@@ -216,37 +247,35 @@ def _compare_with_shipped(out: Path, best: Path, per_category: int, views, worke
     try:
         resolve("evolt-small")
     except FileNotFoundError as e:
-        print(f"no shipped model to compare with: {e}")
+        logger.warning(f"no shipped model to compare with: {e}")
         return []
     data, (n, seed) = out / "unseen", SHIPPED_DATA
     dirs = {"demo-evolt-small": best, "pretrained-evolt-small": "evolt-small"}
-    step(f"3/6 the demo's model and the shipped evolt-small on {UNSEEN_PER_CATEGORY} unseen objects per "
-         "category")
+    step(f"3/6 the demo's model and the shipped evolt-small on {unseen} unseen objects per category")
     if not (data / "ShapeNet.json").is_file():
         generate_objects(data, {t: [i for i in split_indices(n, seed, t, "test") if i >= per_category]
-                                [:UNSEEN_PER_CATEGORY] for t in FAMILIES}, seed)
+                                [:unseen] for t in FAMILIES}, seed)
     for name, ckpt in dirs.items():
         d = out / "compare" / name
         if not (d / "eval" / "results.json").is_file():
             with warnings.catch_warnings():  # no val objects here: each model keeps its own val threshold
                 warnings.simplefilter("ignore", RuntimeWarning)
                 evaluate(ckpt, data, views=views, out=d / "eval", num_workers=workers, fscore_workers=workers,
-                         progress=progress)
+                         device=device, progress=progress)
             (d / "command.txt").write_text(f"volt3d evaluate --checkpoint {ckpt} --data {data} "
                                            f"--views {','.join(map(str, views))}\n")
     return [out / "compare" / name for name in dirs]
 
 
-def _stepper(progress: bool):
+def _stepper():
     start = time.perf_counter()
 
     def step(msg: str) -> None:
-        if progress:
-            print(f"[{(time.perf_counter() - start) / 60:5.1f} min] {msg}", flush=True)
+        logger.info(f"[{(time.perf_counter() - start) / 60:5.1f} min] {msg}")
     return step
 
 
-def _export_example(checkpoint: Path, data: Path, run: Path, n_views: int) -> Path:
+def _export_example(checkpoint: Path, data: Path, run: Path, n_views: int, *, device: str = "auto") -> Path:
     """The first test object's reconstruction from its first ``n_views`` renders: a .glb mesh (via
     ``volt3d.inference``) and the probabilities as .npy."""
     import numpy as np
@@ -258,16 +287,16 @@ def _export_example(checkpoint: Path, data: Path, run: Path, n_views: int) -> Pa
     images = [d / n for n in rendering_names(d)[:n_views]]
     from volt3d import inference
 
-    model = inference.load(checkpoint)
+    model = inference.load(checkpoint, device=device)
     grid = model.reconstruct(images)
     np.save(run / f"reconstruction_{t}_{m}.npy", grid)
     path = run / f"reconstruction_{t}_{m}.glb"
     try:
         inference.save(grid, path, threshold=model.threshold)
     except ValueError as e:  # e.g. nothing above the threshold: keep the probabilities only
-        print(f"no mesh for test object {t}/{m}: {e}")
+        logger.warning(f"no mesh for test object {t}/{m}: {e}")
         return path.with_suffix(".npy")
-    print(f"reconstruction of test object {t}/{m} from {len(images)} views: {path}")
+    logger.info(f"reconstruction of test object {t}/{m} from {len(images)} views: {path}")
     return path
 
 
@@ -275,7 +304,8 @@ def cmd_demo(args: argparse.Namespace) -> int:
     _threads(args)
     t = time.perf_counter()
     report = run_demo(Path(args.out), per_category=args.per_category, steps=args.steps, minutes=args.minutes,
-                      workers=args.workers, seed=args.seed, views=args.views, threads=args.threads)
+                      workers=args.workers, seed=args.seed, views=args.views, threads=args.threads,
+                      device=args.device, unseen_per_category=args.unseen, progress=args.progress)
     results = json.loads((Path(args.out) / "evolt-small" / "eval" / "results.json").read_text())
     m = str(max(args.views))
     print(f"EVolT-small, test IoU at {m} views: {results['per_view'][m]['iou']:.4f} (threshold "
@@ -291,8 +321,6 @@ def cmd_demo(args: argparse.Namespace) -> int:
     return 0
 
 
-THREADS_HELP = ("intra-op CPU threads of this process (default: one per free core; training follows the "
-                "machine's load as it changes, see volt3d.threads)")
 DESCRIPTIONS = {
     "train": ("train a registered model on a ShapeNet-R2N2-layout root",
               "Train a model (volt, evolt, volt_plus, pix2vox_*, r2n2, attsets). Writes RUN/config.json, "
@@ -321,11 +349,18 @@ DESCRIPTIONS = {
 
 def register(subparsers: argparse._SubParsersAction) -> None:
     """Add ``train``, ``evaluate``, ``analyze``, ``report`` and ``demo``."""
+    from volt3d.cli import (
+        CHECKPOINT_HELP,
+        DATA_HELP,
+        DEVICE_HELP,
+        THREADS_HELP,
+        WORKERS_HELP,
+        deprecated_alias,
+    )
 
     def parser(name: str, func, **kw) -> argparse.ArgumentParser:
         short, long = DESCRIPTIONS[name]
         p = subparsers.add_parser(name, help=short, description=long, **kw)
-        p.add_argument("--debug", action="store_true", help="show the traceback of an error")
         if name != "report":
             p.add_argument("--threads", type=int, default=None, metavar="N", help=THREADS_HELP)
         p.set_defaults(func=func)
@@ -335,48 +370,54 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     p.add_argument("--model", default=None, help="registered model name (default evolt)")
     p.add_argument("--preset", default=None, choices=("small", "paper"),
                    help="model and training preset (default small)")
-    p.add_argument("--data", default=None, metavar="ROOT",
-                   help="dataset root holding ShapeNetRendering/ and ShapeNetVox32/")
+    p.add_argument("--data", default=None, metavar="ROOT", help=DATA_HELP)
     p.add_argument("--split-file", default=None, metavar="JSON",
                    help="ShapeNet.json-format split (default ROOT/ShapeNet.json, else the standard split)")
-    p.add_argument("--out", required=True, metavar="RUN", help="run directory, e.g. runs/evolt-small")
+    p.add_argument("--out", default=None, metavar="RUN", help="run directory, e.g. runs/evolt (required)")
     p.add_argument("--epochs", type=int, default=None, metavar="E")
     p.add_argument("--max-steps", type=int, default=None, metavar="S", help="stop after S optimiser steps")
     p.add_argument("--time-budget", type=float, default=None, metavar="MINUTES",
                    help="stop cleanly after MINUTES (the LR schedule follows the budget), then validate")
     p.add_argument("--config", default=None, metavar="FILE.yaml", help="YAML mapping of TrainConfig keys")
     p.add_argument("--resume", action="store_true", help="continue exactly from RUN/checkpoints/last")
-    p.add_argument("--device", default=None, help="auto (default), cpu, cuda or cuda:K")
+    p.add_argument("--workers", type=int, default=None, metavar="N",
+                   help="DataLoader worker processes (default 2; the num_workers key)")
+    p.add_argument("--device", default=None, help=DEVICE_HELP)
+    p.add_argument("--print-config", action="store_true",
+                   help="print the resolved configuration (YAML, as RUN/config.yaml) and exit")
     p.add_argument("overrides", nargs="*", metavar="KEY=VALUE", help="TrainConfig overrides (see below)")
 
     p = parser("evaluate", cmd_evaluate)
-    p.add_argument("--checkpoint", required=True, metavar="CKPT",
-                   help="checkpoint directory, run directory (its checkpoints/best), or a shipped model's "
-                        "name (evolt-small)")
-    p.add_argument("--data", required=True, metavar="ROOT", help="dataset root")
+    p.add_argument("--checkpoint", default="evolt-small", metavar="CKPT", help=CHECKPOINT_HELP)
+    p.add_argument("--data", required=True, metavar="ROOT", help=DATA_HELP)
     p.add_argument("--split-file", default=None, metavar="JSON", help="default ROOT/ShapeNet.json")
     p.add_argument("--views", type=_views, default=list(EVAL_VIEWS), metavar="1,2,...",
                    help=f"view counts (default {','.join(map(str, EVAL_VIEWS))})")
     p.add_argument("--val-views", type=int, default=None, help="views for the val threshold (default max)")
     p.add_argument("--out", default=None, metavar="DIR", help="output directory (default RUN/eval)")
-    p.add_argument("--batch-size", type=int, default=8)
-    p.add_argument("--num-workers", type=int, default=2, help="DataLoader workers (default 2)")
+    p.add_argument("--batch-size", type=int, default=8, help="objects per forward pass (default 8)")
+    p.add_argument("--workers", type=int, default=2, metavar="N", help=WORKERS_HELP)
+    deprecated_alias(p, "--num-workers", "--workers", type=int)
     p.add_argument("--fscore-workers", type=int, default=2, help="processes computing F-scores (default 2)")
     p.add_argument("--fscore-max-objects", type=int, default=None, metavar="N",
                    help="F-score on the first N test objects only (recorded as fscore_n)")
-    p.add_argument("--device", default="auto", help="auto (default), cpu, cuda or cuda:K")
+    p.add_argument("--device", default="auto", help=DEVICE_HELP)
     p.add_argument("--bf16", action="store_true", help="bf16 autocast")
-    p.add_argument("--quiet", action="store_true", help="no progress bars")
 
     p = parser("analyze", cmd_analyze)
-    p.add_argument("checkpoints", nargs="+", metavar="CKPT",
-                   help="checkpoints, run directories or shipped model names (evolt-small)")
-    p.add_argument("--data", required=True, metavar="ROOT", help="dataset root")
-    p.add_argument("--out", required=True, metavar="DIR", help="output directory for the PNGs and JSON")
+    p.add_argument("--checkpoint", nargs="+", default=None, metavar="CKPT",
+                   help="one or more checkpoints, run directories or shipped model names, compared side by "
+                        "side (default evolt-small)")
+    p.add_argument("legacy_checkpoints", nargs="*", metavar="CKPT", help=argparse.SUPPRESS)
+    p.add_argument("--data", required=True, metavar="ROOT", help=DATA_HELP)
+    p.add_argument("--out", default=None, metavar="DIR",
+                   help="output directory for the PNGs and JSON (default RUN/analysis for one checkpoint, "
+                        "./analysis for several)")
     p.add_argument("--split-file", default=None, metavar="JSON", help="default ROOT/ShapeNet.json")
     p.add_argument("--objects", type=int, default=100, help="random test objects for D (default 100)")
     p.add_argument("--views", type=int, default=24, help="views per object (default 24)")
-    p.add_argument("--device", default="cpu", help="cpu (default) or cuda")
+    p.add_argument("--batch-size", type=int, default=4, help="objects per forward pass (default 4)")
+    p.add_argument("--device", default="auto", help=DEVICE_HELP)
 
     p = parser("report", cmd_report)
     p.add_argument("runs", nargs="+", metavar="RUN_DIR", help="run directories")
@@ -390,7 +431,12 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     p.add_argument("--minutes", type=float, default=DEMO_CAP_MINUTES,
                    help=f"cap on the training minutes, a safety net on a busy machine "
                         f"(default {DEMO_CAP_MINUTES:g})")
-    p.add_argument("--workers", type=int, default=2, help="processes for generation and loading (default 2)")
+    p.add_argument("--workers", type=int, default=2, metavar="N",
+                   help="processes for generation and loading (default 2)")
     p.add_argument("--views", type=_views, default=list(EVAL_VIEWS), metavar="1,2,...",
                    help="evaluation view counts")
+    p.add_argument("--unseen", type=int, default=UNSEEN_PER_CATEGORY, metavar="N",
+                   help=f"objects per category on which the demo's model is compared with the shipped "
+                        f"evolt-small (default {UNSEEN_PER_CATEGORY}; 0: no comparison)")
+    p.add_argument("--device", default="auto", help=DEVICE_HELP)
     p.add_argument("--seed", type=int, default=0)

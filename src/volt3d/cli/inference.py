@@ -3,7 +3,6 @@
 from __future__ import annotations
 
 import argparse
-import sys
 from pathlib import Path
 
 # volt3d.inference's FORMATS, MAX_VIEWS, METHODS and volt3d.images' MAX_PIXELS, MAX_FILE_BYTES, repeated so
@@ -36,18 +35,18 @@ no analytics, no share link; files are written only to a temporary directory of 
 
 examples:
   volt3d app                                                      (the shipped evolt-small)
-  volt3d app --checkpoint runs/demo/evolt-small --data-root runs/demo/data
+  volt3d app --checkpoint runs/demo/evolt-small --data runs/demo/data
 """
 
 
 def register(subparsers: argparse._SubParsersAction) -> None:
+    from volt3d.cli import CHECKPOINT_HELP, DEVICE_HELP, THREADS_HELP, deprecated_alias
+
     raw = argparse.RawDescriptionHelpFormatter
     p = subparsers.add_parser("reconstruct", help="reconstruct an object from your own images",
                               description=RECONSTRUCT_HELP, formatter_class=raw)
     p.add_argument("images", nargs="+", metavar="IMG", help="images of one object (1 to --max-views)")
-    p.add_argument("--checkpoint", default="evolt-small", metavar="CKPT",
-                   help="checkpoint directory (model.safetensors + meta.json), run directory, .safetensors, "
-                        "or a shipped model's name (default evolt-small, see docs/pretrained.md)")
+    p.add_argument("--checkpoint", default="evolt-small", metavar="CKPT", help=CHECKPOINT_HELP)
     p.add_argument("--out", required=True, metavar="OBJECT", help=f"output file: {' '.join(FORMATS)}")
     p.add_argument("--threshold", type=float, default=None, metavar="T",
                    help="occupancy threshold for meshes and .binvox (default: the checkpoint's, set on val)")
@@ -61,36 +60,42 @@ def register(subparsers: argparse._SubParsersAction) -> None:
                         "auto (default): keep 137x137 RGBA renders, crop everything else")
     p.add_argument("--save-views", metavar="DIR", default=None,
                    help="also write the framed 137x137 RGBA views to DIR (to check the masks)")
-    p.add_argument("--device", default="cpu", help="torch device (default cpu)")
+    p.add_argument("--device", default="auto", help=DEVICE_HELP)
+    p.add_argument("--threads", type=int, default=None, metavar="N", help=THREADS_HELP)
     p.add_argument("--fast", action=argparse.BooleanOptionalAction, default=True,
                    help="bf16 weights and channels-last memory where the device has native bf16 (default); "
                         "--no-fast runs fp32")
     p.add_argument("--max-views", type=int, default=MAX_VIEWS,
                    help=f"most images accepted (default {MAX_VIEWS})")
-    p.add_argument("--debug", action="store_true", help="show tracebacks")
     p.set_defaults(func=run_reconstruct)
 
     a = subparsers.add_parser("app", help="web page: upload images, see the 3D reconstruction",
                               description=APP_HELP, formatter_class=raw)
-    a.add_argument("--checkpoint", default="evolt-small", metavar="CKPT",
-                   help="checkpoint to serve, or a shipped model's name (default evolt-small)")
+    a.add_argument("--checkpoint", default="evolt-small", metavar="CKPT", help=CHECKPOINT_HELP)
     a.add_argument("--host", default="127.0.0.1",
                    help="address to listen on (default 127.0.0.1: this machine only)")
     a.add_argument("--port", type=int, default=7860, help="port (default 7860)")
-    a.add_argument("--data-root", default=None, metavar="DIR",
+    a.add_argument("--data", default=None, metavar="ROOT",
                    help="a ShapeNet-R2N2-format root (e.g. the procedural test set) to offer examples from")
+    deprecated_alias(a, "--data-root", "--data")
     a.add_argument("--max-images", type=int, default=24, help="most images per reconstruction (default 24)")
     a.add_argument("--max-megapixels", type=float, default=MAX_PIXELS / 1e6,
                    help=f"most pixels per image, in millions (default {MAX_PIXELS / 1e6:.0f})")
     a.add_argument("--max-file-mb", type=float, default=MAX_FILE_BYTES / 2**20,
                    help=f"largest file per image, MiB (default {MAX_FILE_BYTES / 2**20:.0f})")
-    a.add_argument("--device", default="cpu", help="torch device (default cpu)")
+    a.add_argument("--device", default="auto", help=DEVICE_HELP)
+    a.add_argument("--threads", type=int, default=None, metavar="N", help=THREADS_HELP)
     a.add_argument("--fast", action=argparse.BooleanOptionalAction, default=True,
                    help="bf16 weights and channels-last memory (default); --no-fast runs fp32")
     a.add_argument("--compile", action="store_true",
                    help="also compile the model (the first request per view count waits for it)")
-    a.add_argument("--debug", action="store_true", help="show tracebacks")
     a.set_defaults(func=run_app)
+
+
+def _threads(args: argparse.Namespace) -> None:
+    from volt3d.threads import configure_threads
+
+    configure_threads(args.threads)
 
 
 def run_reconstruct(args: argparse.Namespace) -> int:
@@ -105,12 +110,14 @@ def run_reconstruct(args: argparse.Namespace) -> int:
     if not out.parent.is_dir():
         raise FileNotFoundError(f"output directory {out.parent} does not exist")
     views = prepare_views(args.images, args.mask, max_views=args.max_views, framing=args.framing, warn=False)
+    from volt3d.cli import logger
+
     for v in views:
         if v.warning:
-            print(f"warning: {v.warning}", file=sys.stderr)
+            logger.warning(v.warning)
         elif v.mask_source == "estimated":
-            print(f"{v.name}: no alpha channel; mask estimated from the plain background "
-                  f"(confidence {v.confidence:.2f})", file=sys.stderr)
+            logger.info(f"{v.name}: no alpha channel; mask estimated from the plain background "
+                        f"(confidence {v.confidence:.2f})")
     if args.save_views:
         from PIL import Image
 
@@ -118,6 +125,7 @@ def run_reconstruct(args: argparse.Namespace) -> int:
         folder.mkdir(parents=True, exist_ok=True)
         for i, v in enumerate(views):
             Image.fromarray(v.rgba, "RGBA").save(folder / f"{i:02d}_{Path(v.name).stem}.png")
+    _threads(args)
     model = load(args.checkpoint, device=args.device, max_views=args.max_views, fast=args.fast)
     threshold = model.threshold if args.threshold is None else args.threshold
     grid = model.predict(model.model_input(views))
@@ -131,8 +139,9 @@ def run_reconstruct(args: argparse.Namespace) -> int:
 def run_app(args: argparse.Namespace) -> int:
     from volt3d.app import AppLimits, serve
 
+    _threads(args)
     limits = AppLimits(max_images=args.max_images, max_pixels=int(args.max_megapixels * 1e6),
                        max_bytes=int(args.max_file_mb * 2**20))
-    serve(args.checkpoint, host=args.host, port=args.port, data_root=args.data_root, limits=limits,
+    serve(args.checkpoint, host=args.host, port=args.port, data_root=args.data, limits=limits,
           device=args.device, fast=args.fast, compile=args.compile)
     return 0

@@ -47,7 +47,7 @@ def cmd_paper(args: argparse.Namespace) -> int:
     from volt3d.paper import paper_plan, plan_runs, quick_plan, run_plan
 
     fields = dict(out=args.out, results=args.results, doc=args.doc or None, real_root=args.real_data,
-                  progress=not args.quiet)
+                  progress=not args.quiet)  # its stage lines are a log: kept when not a terminal
     if args.quick:
         plan = quick_plan(**fields, **({"steps": args.steps} if args.steps else {}))
     else:
@@ -101,7 +101,8 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     p.add_argument("--real-data", default="../shared/data/shapenet-r2n2-sample", metavar="ROOT",
                    help="the real R2N2 sample for the sim-to-real scores (default "
                         "../shared/data/shapenet-r2n2-sample, beside the checkout; skipped if absent)")
-    p.add_argument("--workers", type=int, default=2, help="processes for data generation (default 2)")
+    p.add_argument("--workers", type=int, default=2, metavar="N",
+                   help="processes for data generation (default 2)")
     p.add_argument("--quick", action="store_true",
                    help="a tiny plan for tests: 2 categories x 5 objects, EVolT and VolT, 3 steps, 1 and 3 "
                         "views")
@@ -111,6 +112,4 @@ def register(subparsers: argparse._SubParsersAction) -> None:
                    help="measure the cost table (single-thread CPU seconds per training step and per "
                         "inference view of each model, synthetic inputs; about 3 min) and print it beside "
                         "the table in volt3d.paper; run nothing else")
-    p.add_argument("--quiet", action="store_true", help="no progress output")
-    p.add_argument("--debug", action="store_true", help="show the traceback of an error")
     p.set_defaults(func=cmd_paper)
