@@ -8,7 +8,14 @@ import numpy as np
 import pytest
 import torch
 
-from volt3d.data.transforms import IMAGENET_MEAN, IMAGENET_STD, Preprocess, PreprocessConfig, preprocess_image
+from volt3d.data.transforms import (
+    IMAGENET_MEAN,
+    IMAGENET_STD,
+    Preprocess,
+    PreprocessConfig,
+    hue_rotation,
+    preprocess_image,
+)
 
 OFF = dict(
     brightness=0.0,
@@ -153,3 +160,135 @@ def test_bad_inputs():
         pre(np.zeros((1, 100, 100, 4), dtype=np.uint8))
     with pytest.raises(ValueError, match="RGBA"):
         preprocess_image(np.zeros((10, 10), dtype=np.uint8))
+
+
+RANDOMISATION_OFF = dict(hue=0.0, greyscale_probability=0.0, background_styles=(), blur_sigma=0.0,
+                         pixel_noise_std=0.0)
+RANDOMISATION = [
+    {"hue": 0.3},
+    {"greyscale_probability": 1.0},
+    {"background_styles": ("colour",)},
+    {"background_styles": ("gradient",)},
+    {"background_styles": ("noise",)},
+    {"blur_sigma": 2.0},
+    {"pixel_noise_std": 0.05},
+]
+
+
+def _seeded(pre: Preprocess, views: np.ndarray, seed: int) -> torch.Tensor:
+    return pre(views, generator=torch.Generator().manual_seed(seed))
+
+
+def test_domain_randomisation_is_off_by_default():
+    default = PreprocessConfig(input_size=32)
+    assert all(getattr(default, k) == v for k, v in RANDOMISATION_OFF.items())
+    off = Preprocess(PreprocessConfig(input_size=32, **RANDOMISATION_OFF), train=True)
+    views = _views(3)
+    for seed in range(3):
+        assert torch.equal(_seeded(Preprocess(default, train=True), views, seed), _seeded(off, views, seed))
+
+
+@pytest.mark.parametrize("option", RANDOMISATION, ids=lambda o: "-".join(f"{k}={v}" for k, v in o.items()))
+def test_each_randomisation_changes_train_pixels_only(option):
+    base = PreprocessConfig(input_size=64, **OFF)
+    cfg = dataclasses.replace(base, **option)
+    views = _views(2)
+    train, plain = Preprocess(cfg, train=True), Preprocess(base, train=True)
+    # strengths are drawn per object (a blur sigma near 0 changes nothing): most draws must show
+    changed = [(_seeded(train, views, s) - _seeded(plain, views, s)).abs().max() > 0.05 for s in range(8)]
+    assert sum(changed) >= 5, changed
+    assert torch.equal(_seeded(train, views, 5), _seeded(train, views, 5)), "seeded draws reproduce"
+    assert not torch.equal(_seeded(train, views, 5), _seeded(train, views, 6))
+    assert torch.equal(Preprocess(cfg, train=False)(views), Preprocess(base, train=False)(views))
+
+
+def test_hue_rotation_keeps_greys_and_cycles_channels():
+    assert torch.allclose(hue_rotation(1 / 3), torch.eye(3)[[2, 0, 1]], atol=1e-6), "1/3 turn: (b, r, g)"
+    assert torch.allclose(hue_rotation(0.17) @ torch.ones(3), torch.ones(3), atol=1e-6)
+    grey = np.zeros((2, 137, 137, 4), dtype=np.uint8)
+    grey[..., :3], grey[..., 3] = 90, 255
+    pre = Preprocess(PreprocessConfig(input_size=32, **{**OFF, "hue": 0.5}, train_background=None), True)
+    rgb = _unnormalise(_seeded(pre, grey, 0))
+    assert torch.allclose(rgb, torch.full_like(rgb, 90 / 255), atol=1e-5)
+
+
+def test_greyscale_gives_equal_channels():
+    cfg = PreprocessConfig(input_size=32, crop_size=32, **{**OFF, "greyscale_probability": 1.0},
+                           train_background=None)
+    rgb = _unnormalise(_seeded(Preprocess(cfg, train=True), _views(2), 0))
+    assert torch.allclose(rgb[:, 0], rgb[:, 1], atol=1e-5) and torch.allclose(rgb[:, 1], rgb[:, 2], atol=1e-5)
+    half = dataclasses.replace(cfg, greyscale_probability=0.5)
+    grey = [torch.allclose(*_unnormalise(_seeded(Preprocess(half, True), _views(1), s))[0, :2], atol=1e-5)
+            for s in range(16)]
+    assert any(grey) and not all(grey)
+
+
+def test_random_backgrounds():
+    empty = np.zeros((2, 137, 137, 4), dtype=np.uint8)
+    base = PreprocessConfig(input_size=64, crop_size=64, **OFF)
+    colours = []
+    for s in range(12):
+        rgb = _unnormalise(_seeded(Preprocess(dataclasses.replace(base, background_styles=("colour",)), True),
+                                   empty, s))
+        assert torch.allclose(rgb, rgb[:1, :, :1, :1].expand_as(rgb), atol=1e-5), "flat, shared by views"
+        colours.append(rgb[0, :, 0, 0] * 255)
+    assert torch.stack(colours).min() < 200, "beyond the 225..255 grey range"
+    for style in ("gradient", "noise"):
+        rgb = _unnormalise(_seeded(Preprocess(dataclasses.replace(base, background_styles=(style,)), True),
+                                   empty, 3))
+        assert torch.allclose(rgb[0], rgb[1], atol=1e-5), "one background image per object"
+        assert rgb.amax(dim=(-2, -1)).sub(rgb.amin(dim=(-2, -1))).max() > 0.1, f"{style} varies in space"
+        step = (rgb[..., 1:] - rgb[..., :-1]).abs().max()
+        assert step < 0.1, f"{style} is smooth: largest neighbour step {step:.3f}"
+    views = _views(1)
+    views[0, :, :, 3] = 255  # opaque everywhere: no background shows
+    noisy = Preprocess(dataclasses.replace(base, background_styles=("noise",)), True)
+    assert torch.allclose(_seeded(noisy, views, 0), _seeded(Preprocess(base, True), views, 0), atol=1e-5)
+    with pytest.raises(ValueError, match="background_styles"):
+        Preprocess(dataclasses.replace(base, background_styles=("sun397",)))
+
+
+def test_blur_and_pixel_noise():
+    step = np.zeros((2, 137, 137, 4), dtype=np.uint8)
+    step[..., 3] = 255
+    step[:, :, 68:, :3] = 200
+    base = PreprocessConfig(input_size=64, crop_size=64, **OFF, train_background=None)
+    sharp = _unnormalise(Preprocess(base, True)(step))[:, 0, 32] * 255
+    blurred = _unnormalise(_seeded(Preprocess(dataclasses.replace(base, blur_sigma=3.0), True), step, 0))
+    row = blurred[:, 0, 32] * 255
+    assert ((row > 20) & (row < 180)).sum() > ((sharp > 20) & (sharp < 180)).sum() + 2, "edge is softened"
+    assert torch.allclose(row[:, :10], sharp[:, :10], atol=1), "flat parts stay flat"
+    assert torch.allclose(row[:, -10:], sharp[:, -10:], atol=1)
+    flat = np.full((3, 137, 137, 4), 128, dtype=np.uint8)
+    flat[..., 3] = 255
+    noise = Preprocess(dataclasses.replace(base, pixel_noise_std=0.1), True)
+    rgb = _unnormalise(_seeded(noise, flat, 0)) * 255
+    assert rgb.std() > 1 and abs(rgb.mean() - 128) < 1
+    assert not torch.allclose(rgb[0], rgb[1]), "independent noise per view"
+    with pytest.raises(ValueError, match="blur_sigma"):
+        Preprocess(dataclasses.replace(base, blur_sigma=-1.0))
+
+
+def test_all_randomisation_seeded_and_shared_by_views():
+    cfg = PreprocessConfig(input_size=32, hue=0.1, greyscale_probability=0.2, blur_sigma=1.0,
+                           background_styles=("flat", "colour", "gradient", "noise"))
+    pre = Preprocess(cfg, train=True)
+    views = np.repeat(_views(1), 3, axis=0)
+    for s in range(4):
+        a = _seeded(pre, views, s)
+        assert torch.equal(a, _seeded(pre, views, s)), "seeded draws reproduce"
+        assert torch.allclose(a, a[:1].expand_as(a), atol=1e-6), "one draw per object, shared by its views"
+
+
+def test_randomisation_through_the_training_config():
+    from volt3d.config import load_train_config
+    from volt3d.engine import preprocess_config
+
+    cfg = load_train_config(overrides=["preprocess.background_styles=[flat,noise]", "preprocess.hue=0.05",
+                                       "preprocess.blur_sigma=1", "preprocess.pixel_noise_std=0.02",
+                                       "preprocess.greyscale_probability=0.1"])
+    pre = preprocess_config(cfg, 64)
+    assert pre.background_styles == ("flat", "noise") and pre.hue == 0.05 and pre.blur_sigma == 1.0
+    assert pre.pixel_noise_std == 0.02 and pre.greyscale_probability == 0.1
+    assert pre.horizontal_flip is False, "the preset's own preprocess keys are kept"
+    Preprocess(pre, train=True)(_views(2), generator=torch.Generator().manual_seed(0))

@@ -7,9 +7,11 @@ R2N2 renders are 137x137 RGBA with a transparent background. Per object:
    ``train_background`` (225..255), when training; the grey ``test_background`` (240) otherwise.
    Compositing happens before resizing so that the black RGB of transparent pixels never bleeds
    into the object's edge;
-3. training only, each optional: colour jitter (brightness, contrast, saturation in a random order,
-   composed into one affine colour map: ``color_jitter_affine``), PCA lighting noise (AlexNet,
-   Krizhevsky et al. 2012), horizontal flip, RGB channel permutation;
+3. training only, each optional: colour jitter (brightness, contrast, saturation and hue in a random
+   order, then greyscale, composed into one affine colour map: ``color_jitter_affine``), PCA lighting
+   noise (AlexNet, Krizhevsky et al. 2012), horizontal flip, RGB channel permutation;
+   domain randomisation for training on procedural renders (off by default): backgrounds of random
+   colours, gradients or smooth noise (``background_styles``), Gaussian blur, additive pixel noise;
 4. resize to ``input_size`` (bilinear, antialiased);
 5. normalise with the ImageNet mean and std (the contract every volt3d model is written to).
 
@@ -27,6 +29,7 @@ Shapes: views uint8 (M, 137, 137, 4) -> float32 (M, 3, S, S), S = ``input_size``
 from __future__ import annotations
 
 import dataclasses
+import math
 
 import numpy as np
 import torch
@@ -56,6 +59,23 @@ class PreprocessConfig:
     horizontal_flip: flip all views of an object left-right with probability 0.5.
     channel_permutation: apply one random RGB permutation to all views of an object.
     mean, std: normalisation (ImageNet statistics).
+
+    Domain randomisation (training only; each off by default, leaving the recipe above unchanged):
+
+    hue: hue-jitter strength h in [0, 0.5]: the colours turn about the grey axis of RGB by an angle
+        uniform in [-h, h] turns (torchvision's range; a rotation in RGB, not its HSV shift, so it
+        stays in the one affine colour map; greys stay grey).
+    greyscale_probability: probability that an object's views become grey (luma 0.299/0.587/0.114
+        in all three channels), after the colour jitter.
+    background_styles: background kinds drawn uniformly per object, replacing ``train_background``'s
+        colour unless the draw is "flat": "flat" (``train_background`` as above), "colour" (any RGB,
+        each channel uniform in 0..255), "gradient" (a linear ramp between two random colours in a
+        random direction), "noise" (random colours on a 2x2 to 8x8 grid, bicubically upsampled:
+        smooth blotches). Empty: ``train_background`` only, as before.
+    blur_sigma: Gaussian blur of the composited crop with sigma uniform in [0, blur_sigma] px (of the
+        137² render), one sigma per object.
+    pixel_noise_std: additive Gaussian pixel noise (independent per pixel, channel and view) with a
+        std uniform in [0, pixel_noise_std] per object, on the [0, 1] scale, after the colour steps.
     """
 
     input_size: int = 224
@@ -70,6 +90,14 @@ class PreprocessConfig:
     channel_permutation: bool = True
     mean: tuple[float, float, float] = IMAGENET_MEAN
     std: tuple[float, float, float] = IMAGENET_STD
+    hue: float = 0.0
+    greyscale_probability: float = 0.0
+    background_styles: tuple[str, ...] = ()
+    blur_sigma: float = 0.0
+    pixel_noise_std: float = 0.0
+
+
+BACKGROUND_STYLES = ("flat", "colour", "gradient", "noise")
 
 
 def _check_views(views: np.ndarray | torch.Tensor) -> torch.Tensor:
@@ -82,7 +110,8 @@ def _check_views(views: np.ndarray | torch.Tensor) -> torch.Tensor:
 
 
 def composite(views: torch.Tensor, background: torch.Tensor) -> torch.Tensor:
-    """Straight-alpha over: uint8 (M, H, W, 4|3), background (3,) in [0, 1] -> float (M, 3, H, W) in [0, 1].
+    """Straight-alpha over: uint8 (M, H, W, 4|3), background (3,) or (3, H, W) (one image shared by the
+    views) in [0, 1] -> float (M, 3, H, W) in [0, 1].
 
     RGB inputs are taken as opaque.
     """
@@ -95,7 +124,7 @@ def composite(views: torch.Tensor, background: torch.Tensor) -> torch.Tensor:
         return out.copy_(planes.permute(1, 0, 2, 3)).mul_(1 / 255.0)
     alpha = planes[3].float().mul_(1 / 255.0)
     for c in range(3):
-        bg = float(background[c])
+        bg = float(background[c]) if background.ndim == 1 else background[c].float()
         torch.mul(planes[c].float(), 1 / 255.0, out=out[:, c])
         out[:, c].sub_(bg).mul_(alpha).add_(bg)
     return out
@@ -123,10 +152,11 @@ def color_jitter_affine(
 
     Brightness (x·f), contrast (blend with the image's mean grey) and saturation (blend with the
     pixel's grey) follow torchvision's definitions, each factor uniform in [1-s, 1+s], composed in a
-    random order. All three are affine in the colour, so their composition is one 3x3 map plus a
-    per-view offset (contrast's mean grey depends on the view): one pass over the pixels instead of
-    nine. Deviation from torchvision: the result is clamped to [0, 1] once, after the composition,
-    not after each step. ``mean_rgb`` (M, 3) is the per-view mean colour of the input.
+    random order with the hue rotation (``hue_rotation``, angle uniform in [-h, h] turns). All of them
+    are affine in the colour, so their composition is one 3x3 map plus a per-view offset (contrast's
+    mean grey depends on the view): one pass over the pixels instead of nine. Deviation from
+    torchvision: the result is clamped to [0, 1] once, after the composition, not after each step.
+    ``mean_rgb`` (M, 3) is the per-view mean colour of the input.
     """
     w = torch.tensor(_GREY)
     A, b = torch.eye(3), torch.zeros_like(mean_rgb)
@@ -138,6 +168,8 @@ def color_jitter_affine(
     ):
         if strength > 0:
             steps.append((name, _uniform(g, max(0.0, 1 - strength), 1 + strength)))
+    if cfg.hue > 0:
+        steps.append(("hue", _uniform(g, -cfg.hue, cfg.hue)))
     for i in torch.randperm(len(steps), generator=g).tolist():
         name, f = steps[i]
         if name == "brightness":
@@ -145,10 +177,56 @@ def color_jitter_affine(
         elif name == "contrast":
             grey_mean = (mean_rgb @ A.T + b) @ w
             A, b = f * A, f * b + (1 - f) * grey_mean[:, None]
+        elif name == "hue":
+            R = hue_rotation(f)
+            A, b = R @ A, b @ R.T
         else:
             S = f * torch.eye(3) + (1 - f) * w.expand(3, 3)
             A, b = S @ A, b @ S.T
     return A, b
+
+
+def hue_rotation(turns: float) -> torch.Tensor:
+    """The (3, 3) rotation of RGB about the grey axis (1, 1, 1)/√3 by ``turns`` x 360° (Rodrigues'
+    formula): a hue change that keeps greys and the channel mean, affine so it composes with the jitter.
+    """
+    theta = 2 * math.pi * turns
+    cross = torch.tensor([[0.0, -1.0, 1.0], [1.0, 0.0, -1.0], [-1.0, 1.0, 0.0]]) / math.sqrt(3)  # [u]x
+    cos, sin = math.cos(theta), math.sin(theta)
+    return cos * torch.eye(3) + sin * cross + (1 - cos) * torch.full((3, 3), 1 / 3)  # u uᵀ = 1/3
+
+
+def greyscale_matrix() -> torch.Tensor:
+    """(3, 3) map putting the luma 0.299 R + 0.587 G + 0.114 B in all three channels."""
+    return torch.tensor(_GREY).expand(3, 3).clone()
+
+
+def background_image(style: str, size: int, g: torch.Generator) -> torch.Tensor:
+    """One random training background of ``style`` (``PreprocessConfig.background_styles``) in [0, 1]:
+    (3,) for "colour", (3, size, size) for "gradient" and "noise"."""
+    if style == "colour":
+        return torch.randint(0, 256, (3,), generator=g).float() / 255.0
+    if style == "gradient":
+        c0, c1 = torch.rand(3, generator=g), torch.rand(3, generator=g)
+        theta = 2 * math.pi * float(torch.rand((), generator=g))
+        ramp = torch.linspace(0.0, 1.0, size)
+        t = math.cos(theta) * ramp[None, :] + math.sin(theta) * ramp[:, None]
+        t = (t - t.min()) / (t.max() - t.min())
+        return c0[:, None, None] + t * (c1 - c0)[:, None, None]
+    if style == "noise":
+        k = int(torch.randint(2, 9, (), generator=g))
+        grid = torch.rand((1, 3, k, k), generator=g)
+        return F.interpolate(grid, size=(size, size), mode="bicubic", align_corners=True)[0].clamp_(0.0, 1.0)
+    raise ValueError(f"background style {style!r} unknown; expected one of {BACKGROUND_STYLES}")
+
+
+def gaussian_blur(x: torch.Tensor, sigma: float) -> torch.Tensor:
+    """Separable Gaussian blur of float (M, 3, H, W), radius ceil(3 sigma) px, reflected at the border."""
+    r = max(1, math.ceil(3 * sigma))
+    k = torch.exp(-0.5 * (torch.arange(-r, r + 1, dtype=torch.float32) / sigma) ** 2)
+    k = k / k.sum()
+    x = F.conv2d(F.pad(x, (r, r, 0, 0), mode="reflect"), k.view(1, 1, 1, -1).expand(3, 1, 1, -1), groups=3)
+    return F.conv2d(F.pad(x, (0, 0, r, r), mode="reflect"), k.view(1, 1, -1, 1).expand(3, 1, -1, 1), groups=3)
 
 
 def lighting_shift(std: float, g: torch.Generator) -> torch.Tensor:
@@ -191,6 +269,16 @@ class Preprocess:
         self.train = train
         if self.cfg.crop_size <= 0 or self.cfg.input_size <= 0:
             raise ValueError(f"crop_size and input_size must be positive, found {self.cfg}")
+        cfg = self.cfg
+        unknown = [s for s in cfg.background_styles if s not in BACKGROUND_STYLES]
+        if unknown:
+            raise ValueError(f"background_styles {unknown} unknown; expected some of {BACKGROUND_STYLES}")
+        if not (0.0 <= cfg.hue <= 0.5 and 0.0 <= cfg.greyscale_probability <= 1.0):
+            raise ValueError(f"hue must be in [0, 0.5] and greyscale_probability in [0, 1], found "
+                             f"{cfg.hue} and {cfg.greyscale_probability}")
+        if cfg.blur_sigma < 0 or cfg.pixel_noise_std < 0:
+            raise ValueError(f"blur_sigma and pixel_noise_std must be >= 0, found "
+                             f"{cfg.blur_sigma} and {cfg.pixel_noise_std}")
 
     def __repr__(self) -> str:
         return f"Preprocess(train={self.train}, cfg={self.cfg})"
@@ -218,10 +306,21 @@ class Preprocess:
             return normalize(composite(x, self.background(None)), cfg, cfg.input_size)
         g = generator if generator is not None else torch.default_generator
         background = self.background(g)
+        if cfg.background_styles:
+            style = cfg.background_styles[int(torch.randint(len(cfg.background_styles), (), generator=g))]
+            if style != "flat":
+                background = background_image(style, c, g)
         if cfg.horizontal_flip and float(torch.rand((), generator=g)) < 0.5:
             x = x.flip(2)  # on the uint8 (M, H, W, C) crop: every later step is per pixel
         x = composite(x, background)
+        if cfg.blur_sigma > 0:
+            sigma = _uniform(g, 0.0, cfg.blur_sigma)
+            if sigma > 0:
+                x = gaussian_blur(x, sigma)
         A, b = color_jitter_affine(x.mean(dim=(-2, -1)), cfg, g)
+        if cfg.greyscale_probability > 0 and float(torch.rand((), generator=g)) < cfg.greyscale_probability:
+            G = greyscale_matrix()
+            A, b = G @ A, b @ G.T
         shift = lighting_shift(cfg.lighting_std, g) if cfg.lighting_std > 0 else torch.zeros(3)
         if cfg.channel_permutation:
             perm = torch.randperm(3, generator=g)
@@ -232,6 +331,9 @@ class Preprocess:
                 torch.mul(x[:, 0], float(A[ch, 0]), out=y[:, ch])
                 y[:, ch].add_(x[:, 1], alpha=float(A[ch, 1])).add_(x[:, 2], alpha=float(A[ch, 2]))
             x = y.add_(b[:, :, None, None]).clamp_(0.0, 1.0)
+        if cfg.pixel_noise_std > 0:
+            std = _uniform(g, 0.0, cfg.pixel_noise_std)
+            x = (x + std * torch.randn(x.shape, generator=g)).clamp_(0.0, 1.0)
         return normalize(x, cfg, cfg.input_size, shift)
 
 
