@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import hashlib
 import json
 import re
 from importlib import resources
@@ -16,9 +17,17 @@ from volt3d.data.binvox import read_binvox
 from volt3d.data.camera import camera_from_metadata, read_metadata, silhouette_iou, voxel_silhouette
 from volt3d.data.check import check_dataset
 from volt3d.data.procedural import generate as gen
+from volt3d.data.procedural.materials import SURFACE_FLOATS, WOOD, Surface
 from volt3d.data.procedural.primitives import Frustum, box, cylinder, rot_x, rot_y, rot_z
 from volt3d.data.procedural.render import RenderBackendError, Renderer
-from volt3d.data.procedural.shapes import FAMILIES, MIN_WIDTH, Shape, build_shape, resolve_category
+from volt3d.data.procedural.shapes import (
+    FAMILIES,
+    FAMILIES_V2,
+    MIN_WIDTH,
+    Shape,
+    build_shape,
+    resolve_category,
+)
 from volt3d.data.procedural.voxelize import part_occupancy, part_occupancy_bruteforce, voxelize
 
 SUBSET = ["chair", "lamp", "car"]
@@ -66,11 +75,12 @@ def test_families_match_the_standard_split():
         resolve_category("armchair")
 
 
+@pytest.mark.parametrize("shapes", ["v1", "v2"])
 @pytest.mark.parametrize("tax", list(FAMILIES))
-def test_every_category_is_normalised_varied_and_thick_enough(tax):
+def test_every_category_is_normalised_varied_and_thick_enough(tax, shapes):
     variants = set()
     for i in range(12):
-        shape = build_shape(tax, np.random.default_rng([i, int(tax)]))
+        shape = build_shape(tax, np.random.default_rng([i, int(tax)]), shapes)
         lo, hi = shape.bounds()
         assert np.allclose((lo + hi) / 2, 0.0, atol=1e-9), "bounding box centred on the origin"
         assert np.isclose(np.linalg.norm(hi - lo), 1.0, atol=1e-9), "bounding-box diagonal 1"
@@ -128,10 +138,11 @@ def test_thin_parts_survive_voxelisation():
         assert n == 1, "a rod one voxel thin stays one connected piece"
         assert np.ptp(np.argwhere(occ), axis=0).max() >= int(0.8 * np.abs(d).max() * 32) - 1
     for tax in FAMILIES:
-        shape = build_shape(tax, np.random.default_rng([1, int(tax)]))
-        occ, scale, _ = voxelize(shape)
-        for part in shape.parts:
-            assert part_occupancy(part, scale).any(), f"{shape.variant}: a part left no voxel"
+        for shapes in ("v1", "v2"):
+            shape = build_shape(tax, np.random.default_rng([1, int(tax)]), shapes)
+            occ, scale, _ = voxelize(shape)
+            for part in shape.parts:
+                assert part_occupancy(part, scale).any(), f"{shape.variant}: a part left no voxel"
 
 
 def test_dataset_layout_and_check(dataset, sample_root):
@@ -349,3 +360,170 @@ def test_bad_arguments():
     with pytest.raises(ValueError, match="unknown category"):
         gen.generate_dataset("unused", 1, seed=0, categories=["spaceship"])
     assert rot_z(90.0) @ np.array([1.0, 0.0, 0.0]) == pytest.approx([0.0, 1.0, 0.0])
+
+
+# Generator v1 is frozen: a 37,154-object set made with it has a recorded sha256 and the shipped
+# model was trained on it. These digests are a regression fixture, recorded from the `dataset`
+# fixture's objects (2 per category, seed 0) with the generator as it was *before* the v2 grammars
+# and materials were added, so they prove that v1 still writes the very same bytes.
+V1_OBJECTS = {  # sha256 (first 16 hex digits) of each object's relative paths and file bytes
+    "02691156/0": "42c2b052497a4753", "02691156/1": "6af4a61838a4d1b0",
+    "02828884/0": "86df4dcbe452df56", "02828884/1": "39263face0b7fa1d",
+    "02933112/0": "d3fcb6439e677d01", "02933112/1": "dd2a62e0c14dd6f5",
+    "02958343/0": "fcd499bae4a03b7d", "02958343/1": "e8e0fee96676efb6",
+    "03001627/0": "dae37c02b1d438ff", "03001627/1": "f06670d110b7cc32",
+    "03211117/0": "3c54b1a2fd7c4199", "03211117/1": "6afb8138cf1951fe",
+    "03636649/0": "bc5cc6ff8dee0b00", "03636649/1": "90e4424d307e18dd",
+    "03691459/0": "d2f3a23f2e485c95", "03691459/1": "ae9afe9c348e1403",
+    "04090263/0": "6bd95402479775ad", "04090263/1": "1b24dc7a3eb404e8",
+    "04256520/0": "4215a75a9cfbe622", "04256520/1": "76e979aaf69da3f1",
+    "04379243/0": "063b8a3a6a300bd6", "04379243/1": "0c98fdb47d6cdf63",
+    "04401088/0": "a1f49ad3aebe975e", "04401088/1": "9b936004394ae979",
+    "04530566/0": "a0edf74f3ea8449f", "04530566/1": "c0fd81df2e40084a",
+}
+# Over the same objects in that order: the files other than the PNGs (binvox, metadata, listings),
+# the meshes handed to the renderer, the split file, and volt3d.paper.runner.dataset_checksum.
+V1_NO_PNG = "a422a3d71d31896e590c51ee9ef581f67c2f03474d7f6e2d35ba86fb4fc54be5"
+V1_MESHES = "9d0885e6d0fee1e32e984d2060dc77be0bcc5378c90d108c1e00aec8ef3a748d"
+V1_SPLIT = "e39b7fa0389baa032c68b47fff5dd4a7989021c057c69110b1ec527af24f563c"
+V1_DATASET = "f9134922571067dfdf2d612209b99771418b1f1f0205f0402427108361b4a30e"
+
+
+def _object_digest(root: Path, tax: str, mid: str, png: bool = True) -> str:
+    h = hashlib.sha256()
+    for top in ("ShapeNetRendering", "ShapeNetVox32"):
+        for f in sorted(q for q in (root / top / tax / mid).rglob("*") if q.is_file()):
+            if png or f.suffix != ".png":
+                h.update(f.relative_to(root).as_posix().encode() + b"\0" + f.read_bytes())
+    return h.hexdigest()
+
+
+def _mesh_digest(shape: Shape) -> str:
+    h = hashlib.sha256()
+    for a in shape.mesh():
+        h.update(np.ascontiguousarray(a, dtype=np.float64 if a.dtype.kind == "f" else np.int64).tobytes())
+    return h.hexdigest()
+
+
+def test_generator_v1_writes_the_recorded_bytes(dataset):
+    from volt3d.paper.runner import dataset_checksum
+
+    keys = [(tax, i) for tax in FAMILIES for i in range(2)]
+    no_png = "".join(_object_digest(dataset, t, gen.model_id(0, t, i), png=False) for t, i in keys)
+    meshes = "".join(_mesh_digest(build_shape(t, gen.object_seeds(0, t, i)[0])) for t, i in keys)
+    assert hashlib.sha256(no_png.encode()).hexdigest() == V1_NO_PNG, "v1 voxels or metadata changed"
+    assert hashlib.sha256(meshes.encode()).hexdigest() == V1_MESHES, "v1 shapes or colours changed"
+    assert hashlib.sha256((dataset / "ShapeNet.json").read_bytes()).hexdigest() == V1_SPLIT
+    assert not (dataset / gen.GENERATOR_FILE).exists(), "v1 writes no generator.json"
+    renderer = Renderer()
+    with renderer.ctx:  # info is read from the current context
+        gl = renderer.ctx.info["GL_RENDERER"]
+    renderer.release()
+    if not gl.startswith("llvmpipe"):
+        pytest.skip(f"PNG bytes were recorded with Mesa llvmpipe (as CI renders), not {gl!r}")
+    found = {f"{t}/{i}": _object_digest(dataset, t, gen.model_id(0, t, i))[:16] for t, i in keys}
+    assert found == V1_OBJECTS
+    assert dataset_checksum(dataset) == V1_DATASET
+
+
+def test_v1_shapes_keep_their_geometry_under_v2_materials():
+    """The ablation adds materials without moving a vertex: same mesh, same voxels, new surfaces."""
+    for tax in FAMILIES:
+        plain = build_shape(tax, gen.object_seeds(0, tax, 4)[0])
+        dressed = build_shape(tax, gen.object_seeds(0, tax, 4)[0], "v1", "v2", gen.material_seed(0, tax, 4))
+        for k in (0, 1, 3):  # vertices, normals, faces; the colours (2) are the new materials'
+            assert np.array_equal(plain.mesh()[k], dressed.mesh()[k])
+        assert np.array_equal(voxelize(plain)[0], voxelize(dressed)[0])
+        assert plain.surfaces is None and len(dressed.surfaces) == len(dressed.parts)
+        attrs = dressed.surface_attributes()
+        assert attrs.shape == (dressed.mesh()[0].shape[0], SURFACE_FLOATS)
+        per_part = [np.full(p.mesh()[0].shape[0], s.color[0]) for p, s in zip(dressed.parts, dressed.surfaces,
+                                                                                strict=True)]
+        assert np.array_equal(dressed.mesh()[2][:, 0], np.concatenate(per_part))
+
+
+def test_v2_draws_are_pure_and_wider():
+    """Same (seed, category, index), same object; v2 makes kinds of object that v1 never makes."""
+    for tax in FAMILIES:
+        a, b = (build_shape(tax, gen.object_seeds(3, tax, 1)[0], "v2", "v2", gen.material_seed(3, tax, 1))
+                for _ in range(2))
+        assert _mesh_digest(a) == _mesh_digest(b) and a.surfaces == b.surfaces and a.exposure == b.exposure
+    widened = [t for t in FAMILIES if FAMILIES_V2[t][1] is not FAMILIES[t][1]]
+    assert {FAMILIES[t][0] for t in widened} == {
+        "aeroplane", "bench", "car", "chair", "lamp", "rifle", "sofa", "table", "watercraft"}
+    for tax in widened:
+        kinds = {v: {build_shape(tax, np.random.default_rng([i, 5]), v).variant.split("/")[0]
+                     for i in range(25)} for v in ("v1", "v2")}
+        new = kinds["v2"] - kinds["v1"]
+        assert len(new) >= 3, f"{FAMILIES[tax][0]}: v2 adds only {new}"
+    with pytest.raises(ValueError, match="shapes must be one of"):
+        build_shape("chair", np.random.default_rng(0), "v3")
+    with pytest.raises(ValueError, match="material_rng"):
+        build_shape("chair", np.random.default_rng(0), "v1", "v2")
+
+
+def test_materials_v2_change_shading_not_silhouettes():
+    """The textured program draws the same coverage as v1's, and a texture adds variation."""
+    sofa = "04256520"
+    shape = build_shape(sofa, gen.object_seeds(0, sofa, 0)[0], "v1", "v2", gen.material_seed(0, sofa, 0))
+    cams = [camera_from_metadata(*m) for m in gen.sample_views(np.random.default_rng(0))[:3]]
+    block = box((0.0, 0.0, 0.0), (0.5, 0.4, 0.6), color=(0.5, 0.5, 0.5))
+    mesh = Shape("04256520", "sofa", "box", (block,)).mesh()
+    n = mesh[0].shape[0]
+    plain = Surface(0, (0.5, 0.5, 0.5), (0.5, 0.5, 0.5), spec=0.0)
+    wood = Surface(WOOD, (0.5, 0.35, 0.2), (0.3, 0.2, 0.1), freq=20.0, spec=0.0, axis=(0.0, 0.0, 1.0))
+    renderer = Renderer()
+    try:
+        v1_images = renderer.render(shape.mesh(), cams)
+        v2_images = renderer.render(shape.mesh(), cams, shape.surface_attributes(), shape.exposure)
+        flat = renderer.render(mesh, cams, np.tile(plain.attributes(), (n, 1)))
+        grain = renderer.render(mesh, cams, np.tile(wood.attributes(), (n, 1)))
+        with pytest.raises(ValueError, match="surface attributes"):
+            renderer.render(mesh, cams, np.zeros((n, 3), np.float32))
+    finally:
+        renderer.release()
+    assert np.array_equal(v1_images[..., 3], v2_images[..., 3])
+    assert not np.array_equal(v1_images[..., :3], v2_images[..., :3])
+    opaque = flat[..., 3] == 255
+    assert np.array_equal(opaque, grain[..., 3] == 255)
+
+    def local_std(images):  # grey variation between neighbouring pixels inside the faces
+        g = images[..., :3].astype(float).mean(-1)
+        inner = opaque[:, 1:-1, 1:-1] & opaque[:, 2:, 1:-1] & opaque[:, 1:-1, 2:]
+        return np.abs(np.diff(g, axis=1)[:, 1:, 1:-1] + np.diff(g, axis=2)[:, 1:-1, 1:])[inner].mean()
+
+    assert local_std(grain) > 3 * local_std(flat)
+
+
+def test_v2_dataset_is_r2n2_and_records_its_generator(tmp_path):
+    config = gen.GeneratorConfig("v2", "v2")
+    root = gen.generate_dataset(
+        tmp_path / "v2", per_category=2, seed=0, categories=SUBSET, progress=False, config=config
+    )
+    assert check_dataset(root) == []
+    meta = json.loads((root / gen.GENERATOR_FILE).read_text())
+    assert meta == {"generator": "volt3d.data.procedural", "shapes": "v2", "materials": "v2"}
+    assert gen.read_generator(root) == config
+    v1_ids = {gen.model_id(0, resolve_category(c), i) for c in SUBSET for i in range(2)}
+    assert {m for _, m in _objects(root)} == v1_ids, "ids and splits do not depend on the version"
+    for tax, mid in _objects(root):
+        assert _object_ious(root, tax, mid) >= (0.75 if FAMILIES[tax][0] in THIN else 0.85), (tax, mid)
+    with pytest.raises(ValueError, match="asked for shapes=v1 materials=v1"):
+        gen.generate_dataset(root, per_category=2, seed=0, categories=SUBSET, progress=False)
+    v1_root = gen.generate_objects(tmp_path / "v1", {"03001627": [0]}, seed=0)
+    assert gen.read_generator(v1_root) == gen.GeneratorConfig()
+    assert not (v1_root / gen.GENERATOR_FILE).exists()
+    with pytest.raises(ValueError, match="shapes=v1 materials=v1, asked for shapes=v1 materials=v2"):
+        gen.generate_objects(v1_root, {"03001627": [1]}, seed=0, config=gen.GeneratorConfig("v1", "v2"))
+    with pytest.raises(ValueError, match="generator materials must be one of"):
+        gen.GeneratorConfig("v2", "v3")
+
+
+def test_cli_generator_flags(tmp_path):
+    from volt3d.cli import main
+
+    out = tmp_path / "cli"
+    assert main(["data", "generate", "--out", str(out), "--per-category", "1", "--categories", "lamp",
+                 "--generator", "v2", "--shapes", "v1", "--workers", "1"]) == 0
+    assert gen.read_generator(out) == gen.GeneratorConfig("v1", "v2")
+

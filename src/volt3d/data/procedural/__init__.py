@@ -3,4 +3,8 @@
 ``shapes`` (families, normalisation) builds objects from ``primitives`` (analytic parts with a mesh
 and an inside test) coloured by ``materials``; ``render`` draws the 24 views, ``voxelize`` the 32³
 grid, and ``generate.generate_dataset`` writes ShapeNetRendering/, ShapeNetVox32/ and ShapeNet.json.
+
+Two generator versions (``generate.GeneratorConfig``; docs/generator.md): v1, the default, writes
+the bytes of the shipped set; v2 widens the grammars (``shapes_*_v2``) and textures the parts
+(``materials.dress``, ``textures``), each half switchable on its own.
 """

@@ -17,10 +17,17 @@ same arguments give the same bytes whatever the number of workers or the order o
 Resumable: each object is written into a temporary directory and moved into place (rendering
 first, voxels last), so an object is complete iff its ``model.binvox`` exists; a rerun skips those
 and redoes the rest. One run per ``out_dir`` at a time.
+
+Versions: ``GeneratorConfig(shapes, materials)``, each "v1" (the default) or "v2", chosen separately
+so that an ablation can add the v2 shapes, then the v2 materials. v1/v1 writes exactly the bytes it
+always wrote and nothing else; any other choice also writes ``generator.json`` at the root (read back
+to refuse resuming a root with another generator). Object ids, views and splits do not depend on
+the version: object ``index`` is the same draw of views under every version.
 """
 
 from __future__ import annotations
 
+import dataclasses
 import hashlib
 import json
 import multiprocessing as mp
@@ -35,18 +42,69 @@ from PIL import Image
 from volt3d.data.binvox import write_binvox
 from volt3d.data.camera import camera_from_metadata
 
-from .shapes import FAMILIES, build_shape, resolve_category
+from .shapes import FAMILIES, VERSIONS, build_shape, resolve_category
 from .voxelize import voxelize
 
 VIEWS = 24
 TMP_DIR = ".procedural-tmp"
 SPLIT = (0.7, 0.1, 0.2)
+GENERATOR_FILE = "generator.json"
+
+
+@dataclasses.dataclass(frozen=True)
+class GeneratorConfig:
+    """Which grammars draw the shapes and which materials dress them: "v1" or "v2" each
+    (docs/generator.md). v1/v1 is the generator of the shipped 37,154-object set."""
+
+    shapes: str = "v1"
+    materials: str = "v1"
+
+    def __post_init__(self):
+        for what in ("shapes", "materials"):
+            if getattr(self, what) not in VERSIONS:
+                raise ValueError(f"generator {what} must be one of {VERSIONS}, found {getattr(self, what)!r}")
+
+    @property
+    def is_v1(self) -> bool:
+        return self.shapes == "v1" and self.materials == "v1"
+
+
+def read_generator(root: str | os.PathLike) -> GeneratorConfig | None:
+    """The generator of the objects under ``root``: its ``generator.json``, else v1 if it holds
+    objects (v1 writes no such file), else None (an empty root)."""
+    root = Path(root)
+    path = root / GENERATOR_FILE
+    if path.is_file():
+        meta = json.loads(path.read_text())
+        return GeneratorConfig(meta["shapes"], meta["materials"])
+    if next((root / "ShapeNetVox32").glob("*/*/model.binvox"), None) is not None:
+        return GeneratorConfig()
+    return None
+
+
+def _claim(root: Path, config: GeneratorConfig) -> None:
+    """Refuse a root whose objects another generator drew; record a non-v1 generator in it."""
+    found = read_generator(root)
+    if found is not None and found != config:
+        raise ValueError(
+            f"{root} holds objects of generator shapes={found.shapes} materials={found.materials}, "
+            f"asked for shapes={config.shapes} materials={config.materials}: write to another root"
+        )
+    if not config.is_v1 and found is None:
+        meta = {"generator": "volt3d.data.procedural", **dataclasses.asdict(config)}
+        (root / GENERATOR_FILE).write_text(json.dumps(meta, indent=2) + "\n")
 
 
 def object_seeds(seed: int, taxonomy_id: str, index: int) -> tuple[np.random.Generator, np.random.Generator]:
     """(shape rng, view rng) of one object: independent streams of SeedSequence([seed, tax, index])."""
     shape_ss, view_ss = np.random.SeedSequence([seed, int(taxonomy_id), index]).spawn(2)
     return np.random.default_rng(shape_ss), np.random.default_rng(view_ss)
+
+
+def material_seed(seed: int, taxonomy_id: str, index: int) -> np.random.Generator:
+    """The materials-v2 stream of one object: a third child of the same SeedSequence, independent
+    of the shape and view streams (``object_seeds`` are its first two children)."""
+    return np.random.default_rng(np.random.SeedSequence([seed, int(taxonomy_id), index]).spawn(3)[2])
 
 
 def model_id(seed: int, taxonomy_id: str, index: int) -> str:
@@ -71,18 +129,28 @@ def _six_digits(v: float) -> float:
     return float(f"{v:.6g}")
 
 
-def write_object(renderer, out_dir: Path, taxonomy_id: str, index: int, seed: int) -> str:
+def write_object(
+    renderer, out_dir: Path, taxonomy_id: str, index: int, seed: int, config: GeneratorConfig | None = None
+) -> str:
     """Generate, render, voxelise and atomically write one object; returns its model id."""
+    config = config or GeneratorConfig()
     mid = model_id(seed, taxonomy_id, index)
     render_dst = out_dir / "ShapeNetRendering" / taxonomy_id / mid
     vox_dst = out_dir / "ShapeNetVox32" / taxonomy_id / mid
     if (vox_dst / "model.binvox").is_file() and (render_dst / "rendering" / "renderings.txt").is_file():
         return mid
     shape_rng, view_rng = object_seeds(seed, taxonomy_id, index)
-    shape = build_shape(taxonomy_id, shape_rng)
+    if config.materials == "v1":
+        shape = build_shape(taxonomy_id, shape_rng, config.shapes)
+    else:
+        shape = build_shape(taxonomy_id, shape_rng, config.shapes, config.materials,
+                            material_seed(seed, taxonomy_id, index))
     rows = sample_views(view_rng)
     cameras = [camera_from_metadata(*row) for row in rows]
-    images = renderer.render(shape.mesh(), cameras)
+    if shape.surfaces is None:
+        images = renderer.render(shape.mesh(), cameras)
+    else:
+        images = renderer.render(shape.mesh(), cameras, shape.surface_attributes(), shape.exposure)
     occupancy, scale, translate = voxelize(shape)
 
     tmp_render = out_dir / TMP_DIR / f"{taxonomy_id}-{mid}.render"
@@ -151,18 +219,25 @@ def split_indices(per_category: int, seed: int, taxonomy_id: str, split: str) ->
     return [i for i, m in enumerate(ids) if m in chosen]
 
 
-def generate_objects(out_dir: str | os.PathLike, indices: dict[str, Sequence[int]], seed: int) -> Path:
+def generate_objects(
+    out_dir: str | os.PathLike,
+    indices: dict[str, Sequence[int]],
+    seed: int,
+    config: GeneratorConfig | None = None,
+) -> Path:
     """Write the objects ``indices[taxonomy_id]`` (as :func:`generate_dataset` would write them: the same
     bytes) and a ``ShapeNet.json`` listing them all under ``test``; returns ``out_dir``. For a few objects
     of a large set, e.g. its test split, without generating the set."""
     from .render import Renderer
 
+    config = config or GeneratorConfig()
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
+    _claim(out, config)
     renderer = Renderer()
     try:
         split = [{"taxonomy_id": t, "taxonomy_name": FAMILIES[t][0], "train": [], "val": [],
-                  "test": sorted(write_object(renderer, out, t, int(i), seed) for i in idx)}
+                  "test": sorted(write_object(renderer, out, t, int(i), seed, config) for i in idx)}
                  for t, idx in indices.items()]
     finally:
         renderer.release()
@@ -182,9 +257,9 @@ def _worker_init() -> None:
     _WORKER_RENDERER = Renderer()
 
 
-def _worker_task(task: tuple[str, str, int, int]) -> str:
-    out_dir, tax, index, seed = task
-    return write_object(_WORKER_RENDERER, Path(out_dir), tax, index, seed)
+def _worker_task(task: tuple[str, str, int, int, GeneratorConfig]) -> str:
+    out_dir, tax, index, seed, config = task
+    return write_object(_WORKER_RENDERER, Path(out_dir), tax, index, seed, config)
 
 
 def generate_dataset(
@@ -194,12 +269,14 @@ def generate_dataset(
     workers: int = 1,
     categories: Sequence[str] | None = None,
     progress: bool = True,
+    config: GeneratorConfig | None = None,
 ) -> Path:
     """Generate ``per_category`` objects of each category (all 13 by default; ids or names) under
     ``out_dir`` with ``workers`` processes (each with its own GL context); returns ``out_dir``.
 
     Objects already complete in ``out_dir`` (from an interrupted run with the same arguments) are
-    skipped. Raises ``volt3d.data.procedural.render.RenderBackendError`` where no OpenGL backend is
+    skipped. ``config`` picks the generator (default v1/v1); a root drawn by another generator is
+    refused. Raises ``volt3d.data.procedural.render.RenderBackendError`` where no OpenGL backend is
     available, ValueError for bad arguments.
     """
     from tqdm import tqdm
@@ -212,13 +289,15 @@ def generate_dataset(
         raise ValueError(f"workers must be >= 1, found {workers}")
     taxa = [resolve_category(c) for c in (categories or list(FAMILIES))]
     taxa = [t for t in FAMILIES if t in set(taxa)]
+    config = config or GeneratorConfig()
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
+    _claim(out, config)
     if (out / TMP_DIR).exists():
         shutil.rmtree(out / TMP_DIR)
     ids = {t: [model_id(seed, t, i) for i in range(per_category)] for t in taxa}
     todo = [
-        (str(out), t, i, seed)
+        (str(out), t, i, seed, config)
         for t in taxa
         for i in range(per_category)
         if not (out / "ShapeNetVox32" / t / ids[t][i] / "model.binvox").is_file()
@@ -231,8 +310,8 @@ def generate_dataset(
         if workers == 1 or len(todo) <= 1:
             renderer = Renderer() if todo else None
             try:
-                for out_s, t, i, s in todo:
-                    write_object(renderer, Path(out_s), t, i, s)
+                for out_s, t, i, s, c in todo:
+                    write_object(renderer, Path(out_s), t, i, s, c)
                     bar.update(1)
             finally:
                 if renderer is not None:

@@ -16,9 +16,15 @@ supersampling 4 x 4. Tiles are separated by a transparent
 gutter so that no filter reaches into a neighbour's view.
 
 The camera is ``volt3d.data.camera``'s R2N2 camera, so a render and the voxel grid line up exactly
-as in the real data. moderngl on EGL runs without a display (Mesa's llvmpipe on CPUs); where no
-backend can be created, ``Renderer()`` raises ``RenderBackendError`` saying what was tried and how
-to fix it.
+as in the real data.
+
+Materials v2 (``render(..., surface=...)``) draw with a second program (``textures``, compiled on
+first use; the v1 program is untouched): per-pixel procedural textures evaluated in object space
+(wood rings about the part's long axis, a fabric weave, leather grain, brushed metal), a highlight
+per material, and a per-object ``exposure``.
+
+moderngl on EGL runs without a display (Mesa's llvmpipe on CPUs); where no backend can be created,
+``Renderer()`` raises ``RenderBackendError`` saying what was tried and how to fix it.
 """
 
 from __future__ import annotations
@@ -26,6 +32,8 @@ from __future__ import annotations
 import numpy as np
 
 from volt3d.data.camera import Camera
+
+from .textures import SCENE_V2_FS, SCENE_V2_VS
 
 NEAR, FAR = 0.05, 20.0
 MAX_VIEWS = 24
@@ -196,6 +204,7 @@ class Renderer:
         if supersample < 1 or spread < 0:
             raise ValueError(f"need supersample >= 1 and spread >= 0, found {supersample}, {spread}")
         self.ctx = create_context()
+        self.scene_v2 = None
         self.size, self.ss = image_size, supersample
         self.cols, self.rows = ATLAS_COLS, -(-MAX_VIEWS // ATLAS_COLS)
         tile = image_size * supersample
@@ -228,33 +237,67 @@ class Renderer:
             self.scene["key_dir"] = _normed([-0.35, -0.8, -0.5])
             self.scene["fill_dir"] = _normed([0.7, -0.1, -0.6])
 
-    def render(self, mesh: tuple[np.ndarray, ...], cameras: list[Camera]) -> np.ndarray:
+    def _program_v2(self):
+        """The materials-v2 scene program, with the same atlas and lights as the v1 one."""
+        if self.scene_v2 is None:
+            vs = SCENE_V2_VS.replace("MAX_VIEWS", str(MAX_VIEWS)).replace("COLS", str(self.cols))
+            prog = self.ctx.program(vertex_shader=vs, fragment_shader=SCENE_V2_FS)
+            for name in ("atlas_px", "pitch", "gutter", "tile_px", "key_dir", "fill_dir"):
+                prog[name].value = self.scene[name].value
+            self.scene_v2 = prog
+        return self.scene_v2
+
+    def render(
+        self,
+        mesh: tuple[np.ndarray, ...],
+        cameras: list[Camera],
+        surface: np.ndarray | None = None,
+        exposure: float = 1.0,
+    ) -> np.ndarray:
         """mesh: (vertices (V, 3), normals (V, 3), colours (V, 3), faces (F, 3)); one image per camera.
+        surface: None (flat colours, materials v1) or (V, SURFACE_FLOATS) per-vertex attributes of
+        ``materials.Surface`` (materials v2, drawn with ``exposure``).
 
         Returns uint8 (len(cameras), S, S, 4); more than ``MAX_VIEWS`` cameras are drawn in batches.
         """
         if len(cameras) > MAX_VIEWS:
             chunks = [cameras[i : i + MAX_VIEWS] for i in range(0, len(cameras), MAX_VIEWS)]
-            return np.concatenate([self.render(mesh, chunk) for chunk in chunks])
+            return np.concatenate([self.render(mesh, chunk, surface, exposure) for chunk in chunks])
         with self.ctx:
-            return self._render(mesh, cameras)
+            return self._render(mesh, cameras, surface, exposure)
 
-    def _render(self, mesh: tuple[np.ndarray, ...], cameras: list[Camera]) -> np.ndarray:
+    def _render(
+        self, mesh: tuple[np.ndarray, ...], cameras: list[Camera], surface=None, exposure: float = 1.0
+    ) -> np.ndarray:
         import moderngl
 
         verts, normals, colours, faces = mesh
-        data = np.concatenate([verts, normals, colours], axis=1)[np.asarray(faces).ravel()].astype(np.float32)
+        if surface is None:
+            scene, layout = self.scene, [("3f 3f 3f", "in_pos", "in_normal", "in_color")]
+            columns = [verts, normals, colours]
+        else:
+            from .materials import SURFACE_FLOATS
+
+            if surface.shape != (verts.shape[0], SURFACE_FLOATS):
+                expected = (verts.shape[0], SURFACE_FLOATS)
+                raise ValueError(f"surface attributes must be {expected}, found {surface.shape}")
+            scene = self._program_v2()
+            scene["exposure"].value = float(exposure)
+            layout = [("3f 3f 3f 3f 4f 3f 3f", "in_pos", "in_normal", "in_color", "in_color2", "in_mat",
+                       "in_axis", "in_offset")]
+            columns = [verts, normals, colours, surface]
+        data = np.concatenate(columns, axis=1)[np.asarray(faces).ravel()].astype(np.float32)
         mvps = np.zeros((MAX_VIEWS, 4, 4), dtype=np.float32)
         views = np.zeros((MAX_VIEWS, 4, 4), dtype=np.float32)
         ups = np.zeros((MAX_VIEWS, 3), dtype=np.float32)
         for k, cam in enumerate(cameras):
             mvps[k], views[k] = gl_matrices(cam, self.size)
             ups[k] = cam.R @ np.array([0.0, 1.0, 0.0])
-        self.scene["mvp"].write(np.ascontiguousarray(mvps.transpose(0, 2, 1)).tobytes())
-        self.scene["view"].write(np.ascontiguousarray(views.transpose(0, 2, 1)).tobytes())
-        self.scene["up"].write(ups.tobytes())
+        scene["mvp"].write(np.ascontiguousarray(mvps.transpose(0, 2, 1)).tobytes())
+        scene["view"].write(np.ascontiguousarray(views.transpose(0, 2, 1)).tobytes())
+        scene["up"].write(ups.tobytes())
         vbo = self.ctx.buffer(data.tobytes())
-        vao = self.ctx.vertex_array(self.scene, [(vbo, "3f 3f 3f", "in_pos", "in_normal", "in_color")])
+        vao = self.ctx.vertex_array(scene, [(vbo, *layout[0])])
         self.hi_fbo.use()
         self.hi_fbo.clear(0.0, 0.0, 0.0, 0.0, depth=1.0)
         self.ctx.enable(moderngl.DEPTH_TEST)
