@@ -157,6 +157,29 @@ def test_priors_on_a_dataset_with_one_shape_per_category(tmp_path):
     assert p["global"]["iou"] == pytest.approx((1 + 1 / 8) / 2)
 
 
+def test_priors_scored_on_another_root(tmp_path):
+    """eval_root: the means and threshold come from data_root, the test objects from eval_root. Category A
+    is a 16³ corner cube in data_root and a full grid in eval_root: the category prior scores 1/8 there."""
+    from volt3d.data.binvox import write_binvox
+    from volt3d.data.r2n2 import voxel_path
+    from volt3d.paper.priors import prior_baselines
+
+    cube = np.zeros((32, 32, 32), bool)
+    cube[:16, :16, :16] = True
+    for root, grid, parts in ((tmp_path / "proc", cube, ["train"] * 3 + ["val", "test"]),
+                              (tmp_path / "real", np.ones((32, 32, 32), bool), ["test"])):
+        e = {"taxonomy_id": "00000001", "taxonomy_name": "a", "train": [], "val": [], "test": []}
+        for k, part in enumerate(parts):
+            e[part].append(f"m{k}")
+            path = voxel_path(root, "00000001", f"m{k}")
+            path.parent.mkdir(parents=True, exist_ok=True)
+            write_binvox(path, grid)
+        (root / "ShapeNet.json").write_text(json.dumps([e]))
+    assert prior_baselines(tmp_path / "proc")["category"]["iou"] == 1.0
+    p = prior_baselines(tmp_path / "proc", eval_root=tmp_path / "real")
+    assert p["category"]["iou"] == pytest.approx(1 / 8) and p["global"]["iou"] == pytest.approx(1 / 8)
+
+
 def test_budget_sets_the_same_steps_for_every_run_within_the_budget(tmp_path):
     small, big = paper.paper_plan(budget_minutes=60), paper.paper_plan(budget_minutes=120)
     assert small.steps < big.steps and big.steps % 50 == 0 and paper.PaperPlan().steps == big.steps

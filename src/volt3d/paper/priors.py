@@ -32,14 +32,18 @@ def _grids(root: Path, entries: list[dict], split: str) -> tuple[list[str], np.n
 
 
 def prior_baselines(data_root: str | Path, thresholds: tuple[float, ...] = PRIOR_THRESHOLDS,
-                    split_file: str | Path | None = None) -> dict[str, Any]:
+                    split_file: str | Path | None = None,
+                    eval_root: str | Path | None = None) -> dict[str, Any]:
     """{"global" | "category": {"threshold", "val_iou", "iou" (test, sample-weighted), "iou_class_mean",
     "per_category": {taxonomy_id: iou}}} for the R2N2-layout root ``data_root`` and its ``ShapeNet.json``
-    (or ``split_file``: the means come from its train objects, the threshold from its val objects)."""
+    (or ``split_file``: the means come from its train objects, the threshold from its val objects).
+    ``eval_root``: score those priors on the test objects of another root instead (e.g. real objects)."""
     root = Path(data_root)
     split_file = Path(split_file) if split_file is not None else root / "ShapeNet.json"
     entries = load_split(split_file)
     grids = {s: _grids(root, entries, s) for s in ("train", "val", "test")}
+    if eval_root is not None:
+        grids["test"] = _grids(Path(eval_root), load_split(Path(eval_root) / "ShapeNet.json"), "test")
     tax_train, train = grids["train"]
     if train is None or grids["val"][1] is None or grids["test"][1] is None:
         raise ValueError(f"{split_file}: the priors need train, val and test objects")
