@@ -151,7 +151,9 @@ def best_lr(record: dict, model: str) -> float:
     return max(runs, key=lambda r: r["val_iou"])["overrides"]["lr"]
 
 
-def plan(record: dict, stage: int) -> list[tuple[str, dict]]:
+def plan(record: dict, stage: int, ablations: tuple[str, ...] | None = None) -> list[tuple[str, dict]]:
+    """The runs of ``stage``; for stage 5, only the departures named in ``ablations`` (default: all)."""
+    ablations = tuple(ABLATIONS) if ablations is None else ablations
     out = []
     for model in MODELS:
         if stage == 1:
@@ -167,11 +169,12 @@ def plan(record: dict, stage: int) -> list[tuple[str, dict]]:
             out.append((model, dict(model=model, lr=lr, warmup_steps=50, loss="bce")))
         elif stage == 5 and model == "volt":  # ablations of VolT at its best recipe of stages 1-4
             base = best_recipe(record, model)
-            out.append((model, {**base, **ABLATIONS["pre-norm"]}))
-            # pre-norm again at the LR where the paper's post-norm VolT stayed at the mean shape
-            out.append((model, {**base, "lr": max(LRS), **ABLATIONS["pre-norm"]}))
+            if "pre-norm" in ablations:
+                out.append((model, {**base, **ABLATIONS["pre-norm"]}))
+                # pre-norm again at the LR where the paper's post-norm VolT stayed at the mean shape
+                out.append((model, {**base, "lr": max(LRS), **ABLATIONS["pre-norm"]}))
             for key, extra in ABLATIONS.items():
-                if key != "pre-norm":
+                if key != "pre-norm" and key in ablations:
                     out.append((model, {**base, **extra}))
     return out
 
@@ -303,6 +306,9 @@ def main() -> int:
     p.add_argument("--stages", type=int, nargs="+", default=[1, 2, 3, 4, 5])
     p.add_argument("--models", nargs="+", default=list(MODELS), choices=MODELS)
     p.add_argument("--seed", type=int, default=0)
+    p.add_argument(
+        "--ablations", nargs="+", default=list(ABLATIONS), choices=list(ABLATIONS), help="stage 5: which"
+    )
     p.add_argument("--doc", type=Path, default=ROOT / "docs" / "recipe.md")
     args = p.parse_args()
     split = subset_split(args.data, args.out / "split.json", train=None, val=args.val_per_category, test=0)
@@ -316,7 +322,7 @@ def main() -> int:
         command=" ".join(sys.argv),
     )
     for stage in args.stages:
-        for model, o in plan(record, stage):
+        for model, o in plan(record, stage, tuple(args.ablations)):
             name = name_of(o)
             if name in record["runs"] or model not in args.models:
                 continue
