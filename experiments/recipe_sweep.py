@@ -187,7 +187,7 @@ ABLATIONS = {
     "16 pooled cells per view": {"model_overrides": {"embed_pool": 4}},
     "decoder and head LR x3": {"lr_scale": {"decoder": 3.0, "head": 3.0}},
     "MLP head (hidden 512)": {"model_overrides": {"head_hidden": 512}},
-    "no E^pos on the queries": {"model_overrides": {"query_pos": "none"}},
+    "no E^pos on the queries": {"model_overrides": {"query_pos": False}},
     "512 queries of 4³": {"model_overrides": {"num_queries": 512}},
 }
 

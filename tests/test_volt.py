@@ -222,8 +222,9 @@ def test_pre_norm_is_an_option_with_its_own_name(model):
 
 def test_head_and_query_ablations_are_options_with_their_own_names():
     """head_hidden and query_pos default to the paper (a linear head, E^pos added to the queries); the
-    MLP head adds exactly one hidden layer, and query_pos="none" removes E^pos from Y_0 and nothing else."""
-    assert small().head_hidden == 0 and paper().query_pos == "sine"
+    MLP head adds exactly one hidden layer, and query_pos=False removes E^pos from Y_0 and nothing else;
+    both also arrive as text, the way a command line or a run's config.yaml gives them."""
+    assert small().head_hidden == 0 and paper().query_pos is True
     kw = dict(input_size=32, small_channels=(8, 16), small_stem=2, d=32, heads=2, d_ff=64, enc_layers=2,
               dec_layers=1, num_queries=8)
     torch.manual_seed(0)
@@ -234,11 +235,12 @@ def test_head_and_query_ablations_are_options_with_their_own_names():
     x = torch.randn(2, 3, 3, 32, 32)
     mlp.eval()
     assert mlp(x).shape == (2, 32, 32, 32)
-    nopos = create_model("volt", "small", query_pos="none", **kw)
+    nopos = create_model("volt", "small", query_pos="false", **kw)
     assert set(nopos.state_dict()) == set(base.state_dict())
     assert torch.count_nonzero(nopos.decoder.pos) == 0 and torch.count_nonzero(base.decoder.pos) > 0
     nopos.load_state_dict(base.state_dict())
     base.eval(), nopos.eval()
     assert not torch.allclose(base(x), nopos(x), atol=1e-4)
+    assert create_model("volt", "small", head_hidden="48", **kw).head.proj.in_features == 48
     with pytest.raises(ValueError, match="query_pos"):
         create_model("volt", "small", query_pos="learned", **kw)

@@ -53,7 +53,7 @@ class VoltConfig:
     occupancy_prior: float = 0.05  # initial sigmoid of every logit (head bias)
     norm_first: bool = False  # pre-norm blocks: a departure from Eqs. 2-5 / 10-15, off in both presets
     head_hidden: int = 0  # > 0: an MLP head with this hidden width instead of the paper's linear head
-    query_pos: str = "sine"  # E^pos added to the volume queries ("sine", the paper's Y_0) or "none"
+    query_pos: bool = True  # E^pos added to the volume queries (the paper's Y_0); False: the queries alone
 
 
 def paper(**fields) -> VoltConfig:

@@ -101,18 +101,16 @@ class VolumeDecoder(nn.Module):
 
     x: (B, M, d) -> Y_L (B, N, d), and the L view-volume score tensors (B, H, N, M) if asked.
 
-    ``query_pos``: ``"sine"`` adds the fixed E^pos (the paper's Y_0, the default); ``"none"`` leaves the
-    learned queries alone, a departure offered only to measure what E^pos buys.
+    ``query_pos``: True adds the fixed E^pos (the paper's Y_0, the default); False leaves the learned
+    queries alone, a departure offered only to measure what E^pos buys.
     """
 
     def __init__(self, *, d: int, heads: int, d_ff: int, layers: int, num_queries: int, dropout: float = 0.0,
-                 norm_first: bool = False, query_pos: str = "sine"):
+                 norm_first: bool = False, query_pos: bool = True):
         super().__init__()
-        if query_pos not in ("sine", "none"):
-            raise ValueError(f"query_pos must be 'sine' or 'none', found {query_pos!r}")
         g = grid_side(num_queries)
         self.queries = nn.Parameter(torch.randn(num_queries, d) * 0.02)
-        pos = sinusoidal_grid_encoding(g, d) if query_pos == "sine" else torch.zeros(num_queries, d)
+        pos = sinusoidal_grid_encoding(g, d) if query_pos else torch.zeros(num_queries, d)
         self.register_buffer("pos", pos, persistent=False)
         self.blocks = nn.ModuleList(
             DecoderBlock(d=d, heads=heads, d_ff=d_ff, dropout=dropout, norm_first=norm_first)
