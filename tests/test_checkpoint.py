@@ -29,7 +29,7 @@ def test_round_trip_rebuilds_the_model(model, tmp_path):
     model.eval()
     meta = {"step": 7, "threshold": 0.4, "preprocess": {"input_size": 32}}
     path = ck.save_checkpoint(tmp_path / "ckpt", model, meta)
-    assert sorted(p.name for p in path.iterdir()) == ["meta.json", "model.safetensors"]
+    assert sorted(p.name for p in path.iterdir()) == ["checksums.sha256", "meta.json", "model.safetensors"]
     loaded, meta = ck.load_model(path)
     assert meta["model"] == {"name": "evolt", "preset": "small", "overrides": TINY}
     assert meta["step"] == 7 and meta["threshold"] == 0.4 and meta["input_size"] == 32
@@ -99,6 +99,9 @@ def test_crafted_pickle_is_refused(model, tmp_path, monkeypatch):
     path = ck.save_checkpoint(tmp_path / "ckpt", model, {})
     # A pickle disguised as safetensors.
     (path / "model.safetensors").write_bytes(pickle.dumps(_Payload(), protocol=2))
+    with pytest.raises(ValueError, match="model.safetensors is corrupt: its sha256"):
+        ck.load_model(path)
+    (path / "checksums.sha256").unlink()  # no checksum to catch it: the safetensors parser refuses it
     with pytest.raises(ValueError, match="not a readable safetensors file"):
         ck.load_model(path)
     assert not (tmp_path / "pwned").exists()

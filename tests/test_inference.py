@@ -160,6 +160,9 @@ def test_crafted_pickle_is_refused(checkpoint, tmp_path):
         volt3d.load(tmp_path / "evil.pth")
     disguised = Path(shutil.copytree(checkpoint, tmp_path / "disguised"))
     shutil.copy(tmp_path / "evil.pth", disguised / "model.safetensors")
+    with pytest.raises(ValueError, match="model.safetensors is corrupt: its sha256"):
+        volt3d.load(disguised)
+    (disguised / "checksums.sha256").unlink()  # without the checksum, the safetensors parser refuses it
     with pytest.raises(ValueError, match="is not a readable safetensors file"):
         volt3d.load(disguised)
     assert not marker.exists()

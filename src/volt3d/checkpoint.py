@@ -16,11 +16,21 @@ through ``torch.load(weights_only=True)``, which refuses any pickle that would r
 Every write is atomic: each file goes to a temporary name, is fsynced and renamed; a directory
 is written whole under a temporary name and swapped in, so a crash leaves the old checkpoint or
 the new one, never a mix (a crash in the middle of the swap leaves ``NAME.old``, which is read).
+
+Integrity: a checkpoint directory holds ``checksums.sha256`` (``sha256sum -c`` reads it), the sha256 of
+the files written as bytes (``model.safetensors``, ``training_state.safetensors``, ``training_state.json``);
+each is checked when it is read, and one that changed since (a flipped bit, a partial copy) is refused with
+:class:`CorruptCheckpointError` naming it. ``meta.json`` is left out on purpose: it is the checkpoint's
+human-readable description, which people and ``volt3d evaluate`` (the val threshold) edit; its keys are
+checked by type instead. Directories written before checksums existed, and ``NAME.safetensors`` +
+``NAME.json`` pairs (the shipped models), are read without one unless a ``NAME.sha256`` lies beside the pair.
 """
 
 from __future__ import annotations
 
+import hashlib
 import json
+import logging
 import os
 import random
 import shutil
@@ -36,10 +46,18 @@ import torch.nn as nn
 
 import volt3d
 
+logger = logging.getLogger(__name__)
+
 FORMAT = "volt3d-checkpoint"
 FORMAT_VERSION = 1
 WEIGHTS, META = "model.safetensors", "meta.json"
 STATE_TENSORS, STATE_JSON = "training_state.safetensors", "training_state.json"
+CHECKSUMS = "checksums.sha256"
+
+
+class CorruptCheckpointError(ValueError):
+    """A checkpoint file that cannot be used as written: its sha256 differs from the one recorded with
+    it, or it is truncated or malformed. The message names the file."""
 
 
 def _fsync_dir(path: Path) -> None:
@@ -58,23 +76,157 @@ def _fsync_dir(path: Path) -> None:
 def atomic_write_bytes(path: str | Path, data: bytes) -> Path:
     """Write ``data`` to ``path`` through a temporary file in the same directory, fsync, rename."""
     path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
+    tmp = None
     try:
+        path.parent.mkdir(parents=True, exist_ok=True)
+        fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
         with os.fdopen(fd, "wb") as f:
             f.write(data)
             f.flush()
             os.fsync(f.fileno())
         os.replace(tmp, path)
-    except BaseException:
-        Path(tmp).unlink(missing_ok=True)
+    except BaseException as e:
+        if tmp is not None:
+            Path(tmp).unlink(missing_ok=True)
+        if isinstance(e, OSError) and not e.filename:  # disk full, read-only: say which file
+            raise OSError(e.errno, f"cannot write {path}: {e.strerror or e}", str(path)) from e
         raise
     _fsync_dir(path.parent)
     return path
 
 
+def _json_bytes(obj: Any) -> bytes:
+    return (json.dumps(obj, indent=2, sort_keys=False) + "\n").encode()
+
+
 def atomic_write_json(path: str | Path, obj: Any) -> Path:
-    return atomic_write_bytes(path, (json.dumps(obj, indent=2, sort_keys=False) + "\n").encode())
+    return atomic_write_bytes(path, _json_bytes(obj))
+
+
+# ---- integrity ---------------------------------------------------------------------------------------
+
+def _sha256(data: bytes) -> str:
+    return hashlib.sha256(data).hexdigest()
+
+
+def _checksum_file(path: Path) -> Path:
+    """Where the checksums of the checkpoint file ``path`` are: ``DIR/checksums.sha256`` inside a checkpoint
+    directory, ``NAME.sha256`` beside a ``NAME.safetensors`` + ``NAME.json`` pair."""
+    inside = path.parent / CHECKSUMS
+    if path.name in (WEIGHTS, META, STATE_TENSORS, STATE_JSON):
+        return inside
+    return path.with_suffix(".sha256")
+
+
+def read_checksums(path: Path) -> dict[str, str]:
+    """``{file name: sha256}`` of a ``sha256sum``-format file; {} where there is none;
+    CorruptCheckpointError naming it when it is malformed."""
+    try:
+        text = path.read_text()
+    except FileNotFoundError:
+        return {}
+    except (OSError, UnicodeDecodeError) as e:
+        raise CorruptCheckpointError(f"{path}: unreadable checksum file ({e})") from None
+    out = {}
+    for i, line in enumerate(text.splitlines(), 1):
+        digest, sep, name = line.partition("  ")
+        if not line.strip():
+            continue
+        if not sep or len(digest) != 64 or any(c not in "0123456789abcdef" for c in digest):
+            raise CorruptCheckpointError(f"{path}, line {i}: expected 'SHA256  FILE', found {line[:80]!r}")
+        out[name.strip()] = digest
+    return out
+
+
+def _checksum_text(sums: dict[str, str]) -> bytes:
+    return "".join(f"{digest}  {name}\n" for name, digest in sorted(sums.items())).encode()
+
+
+def write_checksums(directory: str | Path) -> Path:
+    """(Re)write ``checksums.sha256`` of the checkpoint directory's weight and state files: how a checkpoint
+    whose files were changed on purpose is accepted again."""
+    directory = Path(directory)
+    sums = {n: _sha256((directory / n).read_bytes()) for n in (WEIGHTS, STATE_TENSORS, STATE_JSON)
+            if (directory / n).is_file()}
+    return atomic_write_bytes(directory / CHECKSUMS, _checksum_text(sums))
+
+
+def _file_sha256(path: Path) -> str:
+    digest = hashlib.sha256()
+    with open(path, "rb") as f:
+        for block in iter(lambda: f.read(1 << 20), b""):
+            digest.update(block)
+    return digest.hexdigest()
+
+
+def verify_file(path: str | Path, data: bytes | None = None) -> None:
+    """Check the checkpoint file ``path`` (or its bytes ``data``, already read) against the sha256 recorded
+    for it (see the module docstring): CorruptCheckpointError naming the file when they differ; nothing
+    when no checksum is recorded for it."""
+    path = Path(path)
+    sums_file = _checksum_file(path)
+    expected = read_checksums(sums_file).get(path.name)
+    if expected is None:
+        return
+    found = _sha256(data) if data is not None else _file_sha256(path)
+    if found != expected:
+        raise CorruptCheckpointError(
+            f"{path} is corrupt: its sha256 is {found[:12]}…, {sums_file.name} recorded {expected[:12]}… "
+            "when it was written (a disk error, a partial copy or an edit since). Use another checkpoint "
+            f"(the run's checkpoints/best or last), or delete {sums_file} to accept the file as it is")
+
+
+def read_verified(path: str | Path) -> bytes:
+    """The bytes of the checkpoint file ``path``, checked with :func:`verify_file`."""
+    data = Path(path).read_bytes()
+    verify_file(path, data)
+    return data
+
+
+def verify_checkpoint(path: str | Path) -> list[str]:
+    """Check every file of a checkpoint directory against its ``checksums.sha256``: the names checked
+    ([] for a directory without one); CorruptCheckpointError for the first file that differs or is
+    missing."""
+    path = Path(path)
+    sums = read_checksums(path / CHECKSUMS)
+    for name in sums:
+        if not (path / name).is_file():
+            raise CorruptCheckpointError(f"{path / name} is missing: {CHECKSUMS} lists it")
+        verify_file(path / name)
+    return sorted(sums)
+
+
+def _read_json(path: Path, what: str) -> Any:
+    try:
+        return json.loads(read_verified(path).decode())
+    except (UnicodeDecodeError, json.JSONDecodeError) as e:
+        raise CorruptCheckpointError(f"{what} {path} is not valid JSON: {e}") from None
+
+
+def _load_tensors(path: Path, device: str = "cpu") -> dict[str, torch.Tensor]:
+    verify_file(path)  # streamed: the tensors are then read from the file (memory-mapped), not a copy
+    try:
+        return safetensors.torch.load_file(path, device=str(device))
+    except (safetensors.SafetensorError, OSError, ValueError) as e:
+        raise CorruptCheckpointError(f"{path} is not a readable safetensors file (truncated or corrupt): "
+                                     f"{e}") from None
+
+
+def nonfinite(tensors: dict[str, torch.Tensor]) -> list[str]:
+    """Names of the floating-point tensors holding a NaN or an infinity."""
+    return [k for k, v in tensors.items() if v.is_floating_point() and not bool(torch.isfinite(v).all())]
+
+
+def healthy_step(path: str | Path) -> int | None:
+    """The step of the checkpoint directory ``path`` if it is there, matches its checksums and holds finite
+    weights; None otherwise (what a message may call "the last good checkpoint")."""
+    path = Path(path)
+    try:
+        if nonfinite(_load_tensors(path / WEIGHTS)):
+            return None
+        return int(json.loads((path / META).read_text()).get("step", 0))
+    except (OSError, ValueError, TypeError, AttributeError):
+        return None
 
 
 def _cpu_tensors(state: dict[str, torch.Tensor]) -> dict[str, torch.Tensor]:
@@ -181,16 +333,20 @@ def save_checkpoint(path: str | Path, model: nn.Module, meta: dict[str, Any], *,
     meta = model_meta(model, **meta)
     tmp = Path(tempfile.mkdtemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent))
     try:
-        atomic_write_bytes(tmp / WEIGHTS, safetensors.torch.save(_cpu_tensors(unwrap(model).state_dict())))
+        files = {WEIGHTS: safetensors.torch.save(_cpu_tensors(unwrap(model).state_dict()))}
         if optimizer is not None or train_state is not None:
             tensors, rng_scalars = capture_rng()
             js: dict[str, Any] = {"loop": train_state or {}, "rng": rng_scalars, "optimizer": None}
             if optimizer is not None:
                 opt_tensors, js["optimizer"] = _optimizer_state(optimizer)
                 tensors.update(opt_tensors)
-            atomic_write_bytes(tmp / STATE_TENSORS, safetensors.torch.save(_cpu_tensors(tensors)))
+            files[STATE_TENSORS] = safetensors.torch.save(_cpu_tensors(tensors))
+            atomic_write_bytes(tmp / STATE_TENSORS, files[STATE_TENSORS])
             atomic_write_json(tmp / STATE_JSON, js)
+            files[STATE_JSON] = _json_bytes(js)
+        atomic_write_bytes(tmp / WEIGHTS, files[WEIGHTS])
         atomic_write_json(tmp / META, meta)
+        atomic_write_bytes(tmp / CHECKSUMS, _checksum_text({n: _sha256(d) for n, d in files.items()}))
         old = path.with_name(path.name + ".old")
         if old.exists():
             shutil.rmtree(old)
@@ -200,8 +356,14 @@ def save_checkpoint(path: str | Path, model: nn.Module, meta: dict[str, Any], *,
         _fsync_dir(path.parent)
         if old.exists():
             shutil.rmtree(old)
-    except BaseException:
+    except BaseException as e:
         shutil.rmtree(tmp, ignore_errors=True)
+        if isinstance(e, OSError) and e.errno is not None:  # disk full, read-only: name the checkpoint
+            where = Path(e.filename).name if e.filename else "?"
+            reason = (e.strerror or str(e)).split(": ")[-1]
+            before = "the previous one is intact" if path.exists() else "there was none before"
+            raise OSError(e.errno, f"cannot write checkpoint {path} ({where}): {reason}; {before}",
+                          str(path)) from e
         raise
     return path
 
@@ -211,9 +373,14 @@ def update_meta(path: str | Path, **changes: Any) -> dict[str, Any]:
     _, meta_path = resolve(path)
     if not meta_path.is_file():
         raise FileNotFoundError(f"checkpoint {path} has no meta file {meta_path} to update")
-    meta = json.loads(meta_path.read_text())
+    meta = _read_json(meta_path, "checkpoint meta")
     meta.update(changes)
-    atomic_write_json(meta_path, meta)
+    data = _json_bytes(meta)
+    sums_file = _checksum_file(meta_path)
+    sums = read_checksums(sums_file)
+    atomic_write_bytes(meta_path, data)
+    if meta_path.name in sums:
+        atomic_write_bytes(sums_file, _checksum_text({**sums, meta_path.name: _sha256(data)}))
     return meta
 
 
@@ -261,19 +428,50 @@ def load_meta(path: str | Path) -> dict[str, Any]:
         if weights.suffix in (".pth", ".pt"):
             return {}
         raise FileNotFoundError(f"checkpoint {weights}: its meta file {meta_path} is missing")
-    try:
-        meta = json.loads(meta_path.read_text())
-    except json.JSONDecodeError as e:
-        raise ValueError(f"checkpoint meta {meta_path} is not valid JSON: {e}") from e
+    meta = _read_json(meta_path, "checkpoint meta")
     if not isinstance(meta, dict) or "model" not in meta:
         raise ValueError(f"checkpoint meta {meta_path}: expected a JSON object with key 'model' "
                          "({name, preset, overrides}); this is not a volt3d checkpoint")
+    _check_meta(meta, meta_path)
     version = meta.get("format_version", 1)
     if meta.get("format", FORMAT) != FORMAT or version > FORMAT_VERSION:
         raise ValueError(f"checkpoint {meta_path} has format {meta.get('format')!r} v{version} "
                          f"(written by volt3d {meta.get('volt3d_version', '?')}); this volt3d "
                          f"{volt3d.__version__} reads {FORMAT!r} up to v{FORMAT_VERSION}")
     return meta
+
+
+def _check_meta(meta: dict, meta_path: Path) -> None:
+    """The types load_model and the Reconstructor rely on; ValueError naming the file and the key."""
+    spec = meta["model"] if isinstance(meta["model"], dict) else None
+    checks = [
+        ("model", spec is not None, "an object {name, preset, overrides}"),
+        ("model.name", spec is None or isinstance(spec.get("name"), str), "a model name (text)"),
+        ("model.preset", spec is None or isinstance(spec.get("preset", "small"), str), "'small' or 'paper'"),
+        ("model.overrides", spec is None or isinstance(spec.get("overrides", {}), dict),
+         "an object of model config fields"),
+        ("preprocess", isinstance(meta.get("preprocess") or {}, dict),
+         "an object of PreprocessConfig fields"),
+        ("threshold", meta.get("threshold") is None or _number(meta["threshold"], 0, 1),
+         "a number in (0, 1)"),
+        ("input_size", meta.get("input_size") is None or _number(meta["input_size"], 0, None, integer=True),
+         "a positive integer"),
+        ("format_version", _number(meta.get("format_version", 1), 0, None, integer=True),
+         "a positive integer"),
+    ]
+    for key, ok, expected in checks:
+        if not ok:
+            head, _, sub = key.partition(".")
+            found = spec.get(sub) if sub and spec is not None else meta.get(head)
+            raise ValueError(f"checkpoint meta {meta_path}: key {key!r}: expected {expected}, "
+                             f"found {json.dumps(found)}")
+
+
+def _number(x: Any, lo: float, hi: float | None, *, integer: bool = False) -> bool:
+    # In (lo, hi) (hi None: unbounded), not a bool; an int where integer.
+    if isinstance(x, bool) or not isinstance(x, int if integer else int | float):
+        return False
+    return x > lo and (hi is None or x < hi)
 
 
 def _read_weights(weights: Path, map_location) -> tuple[dict[str, torch.Tensor], dict | None]:
@@ -288,10 +486,7 @@ def _read_weights(weights: Path, map_location) -> tuple[dict[str, torch.Tensor],
         if isinstance(obj, dict) and all(isinstance(v, torch.Tensor) for v in obj.values()):
             return obj, None
         raise ValueError(f"{weights}: expected a state dict or {{'state_dict': ..., 'meta': ...}}")
-    try:
-        return safetensors.torch.load_file(weights, device=str(map_location)), None
-    except (safetensors.SafetensorError, OSError, ValueError) as e:
-        raise ValueError(f"{weights} is not a readable safetensors file: {e}") from e
+    return _load_tensors(weights, str(map_location)), None
 
 
 def _describe(spec: dict) -> str:
@@ -316,7 +511,8 @@ def load_model(path: str | Path, map_location: str | torch.device = "cpu") -> tu
 
     The model is returned in eval mode. Errors name the file and say what was expected: a missing
     checkpoint, a model name this volt3d does not register, a newer format, weights of another
-    model (missing/unexpected keys or shapes), a pickle that is not plain tensors. A VolT/EVolT-small
+    model (missing/unexpected keys or shapes), a pickle that is not plain tensors, a file that differs
+    from its checksum, non-finite weights, a meta key of the wrong type. A VolT/EVolT-small
     checkpoint from before the small CNN's patchify stem loads with :data:`LEGACY_SMALL_TRUNK`.
     """
     from volt3d.models import create_model, list_models
@@ -346,6 +542,11 @@ def load_model(path: str | Path, map_location: str | torch.device = "cpu") -> tu
                          f"another model or version?): {len(missing)} missing keys {missing[:3]}, "
                          f"{len(unexpected)} unexpected keys {unexpected[:3]}, "
                          f"{len(shapes)} shape mismatches {shapes[:3]}")
+    bad = nonfinite(state)
+    if bad:
+        raise CorruptCheckpointError(f"{weights} holds non-finite weights (NaN or inf in {len(bad)} tensors, "
+                                     f"e.g. {bad[0]!r}): the run diverged before it was written; use an "
+                                     "earlier checkpoint")
     model.load_state_dict(state)
     model.to(map_location).eval()
     return model, meta
@@ -360,14 +561,29 @@ def load_training_state(path: str | Path, model: nn.Module, optimizer: torch.opt
     if not (path / STATE_JSON).is_file():
         raise FileNotFoundError(f"no training state in {path}: expected {STATE_JSON} and {STATE_TENSORS} "
                                 "(written for the 'last' checkpoint of a run)")
+    verify_checkpoint(path)
     weights, _ = resolve(path)
     state, _ = _read_weights(weights, map_location)
-    unwrap(model).load_state_dict(state)
-    tensors = safetensors.torch.load_file(path / STATE_TENSORS, device="cpu")
-    js = json.loads((path / STATE_JSON).read_text())
-    if optimizer is not None:
-        if js["optimizer"] is None:
-            raise ValueError(f"{path / STATE_JSON} holds no optimiser state")
-        _load_optimizer_state(optimizer, tensors, js["optimizer"])
-    restore_rng(tensors, js["rng"])
+    bad = nonfinite(state)
+    if bad:
+        raise CorruptCheckpointError(f"{weights} holds non-finite weights ({len(bad)} tensors, e.g. "
+                                     f"{bad[0]!r}): it cannot be resumed; start afresh or restore a finite "
+                                     "checkpoint")
+    js = _read_json(path / STATE_JSON, "training state")
+    keys = sorted(js) if isinstance(js, dict) else type(js).__name__
+    if not isinstance(js, dict) or not {"loop", "rng", "optimizer"} <= set(js) \
+            or not isinstance(js["loop"], dict):
+        raise CorruptCheckpointError(f"training state {path / STATE_JSON}: expected an object with keys "
+                                     f"loop, rng and optimizer, found {keys}")
+    tensors = _load_tensors(path / STATE_TENSORS)
+    try:
+        unwrap(model).load_state_dict(state)
+        if optimizer is not None:
+            if js["optimizer"] is None:
+                raise ValueError(f"{path / STATE_JSON} holds no optimiser state")
+            _load_optimizer_state(optimizer, tensors, js["optimizer"])
+        restore_rng(tensors, js["rng"])
+    except (KeyError, TypeError, IndexError) as e:
+        raise CorruptCheckpointError(f"training state {path}: does not fit this model and optimiser "
+                                     f"({type(e).__name__}: {e})") from None
     return js["loop"]

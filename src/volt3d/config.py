@@ -20,6 +20,7 @@ from __future__ import annotations
 import dataclasses
 import inspect
 import io
+import math
 import os
 import re
 import tokenize
@@ -282,6 +283,104 @@ def to_dict(cfg: Any) -> dict[str, Any]:
     return dataclasses.asdict(cfg)
 
 
+class ConfigError(ValueError):
+    """A config value outside its field's domain: ``key`` (the field), ``expected`` (the domain, in
+    words) and ``found`` (the value). The message names all three; callers that know where the value
+    came from (a flag, a file) put that in front with :meth:`where`."""
+
+    def __init__(self, key: str, expected: str, found: Any, where: str | None = None):
+        self.key, self.expected, self.found, self.where_text = key, expected, found, where
+        super().__init__(f"{where or f'config key {key!r}'}: expected {expected}, found {found!r}")
+
+    def where(self, text: str) -> ConfigError:
+        """The same error, located: ``text`` is e.g. ``"--max-steps"`` or ``"a.yaml: key 'lr'"``."""
+        return ConfigError(self.key, self.expected, self.found, text)
+
+
+@dataclass(frozen=True)
+class Domain:
+    """The numbers a numeric field accepts: finite, within ``lo``/``hi`` (inclusive unless ``open_lo`` /
+    ``open_hi``); ``None`` passes where the field's type allows it. For a tuple or mapping field each item
+    (each value) is checked; ``nonempty`` refuses an empty one."""
+
+    lo: float | None = None
+    hi: float | None = None
+    open_lo: bool = False
+    open_hi: bool = False
+    nonempty: bool = False
+
+    def text(self, integer: bool) -> str:
+        what = "an integer" if integer else "a finite number"
+        if self.lo is not None and self.hi is not None:
+            return (f"{what} in {'(' if self.open_lo else '['}{self.lo:g}, {self.hi:g}"
+                    f"{')' if self.open_hi else ']'}")
+        if self.lo is not None:
+            return f"{what} {'>' if self.open_lo else '>='} {self.lo:g}"
+        if self.hi is not None:
+            return f"{what} {'<' if self.open_hi else '<='} {self.hi:g}"
+        return what
+
+    def accepts(self, x: float) -> bool:
+        if isinstance(x, bool) or not isinstance(x, int | float) or not math.isfinite(x):
+            return False
+        if self.lo is not None and (x <= self.lo if self.open_lo else x < self.lo):
+            return False
+        return not (self.hi is not None and (x >= self.hi if self.open_hi else x > self.hi))
+
+
+def at_least(lo: float) -> Domain:
+    return Domain(lo=lo)
+
+
+def above(lo: float) -> Domain:
+    return Domain(lo=lo, open_lo=True)
+
+
+def between(lo: float, hi: float, *, open_lo: bool = False, open_hi: bool = False) -> Domain:
+    return Domain(lo=lo, hi=hi, open_lo=open_lo, open_hi=open_hi)
+
+
+def _leaves(tp: Any) -> set:
+    """The item types of a field type: ``tuple[int, int] | None`` -> {int}; a mapping's value type."""
+    args = [a for a in typing.get_args(tp) if a is not Ellipsis and a is not type(None)]
+    if not args:
+        return {tp}
+    if typing.get_origin(tp) is dict:
+        return _leaves(args[-1])
+    return set().union(*(_leaves(a) for a in args))
+
+
+def check_domains(cfg: Any, domains: dict[str, Domain]) -> None:
+    """Check every numeric field of the dataclass instance ``cfg`` against ``domains`` (field -> Domain):
+    :class:`ConfigError` for the first value outside its domain. A numeric field missing from ``domains``
+    is a programming error (every number has a domain), raised as TypeError."""
+    hints = typing.get_type_hints(type(cfg))
+    for f in dataclasses.fields(cfg):
+        tp = hints[f.name]
+        leaves = _leaves(tp)
+        if not leaves & {int, float}:
+            continue
+        if f.name not in domains:
+            raise TypeError(f"{type(cfg).__name__}.{f.name} holds numbers but has no domain")
+        dom, value = domains[f.name], getattr(cfg, f.name)
+        if value is None:
+            continue
+        integer = float not in leaves
+        items = list(value.values()) if isinstance(value, dict) else \
+            list(value) if isinstance(value, list | tuple) else [value]
+        many = isinstance(value, dict | list | tuple)
+        if dom.nonempty and not items:
+            raise ConfigError(f.name, f"at least one value, each {dom.text(integer)}", value)
+        for x in items:
+            if not dom.accepts(x):
+                expected = dom.text(integer)
+                if many:
+                    expected = f"{'values' if isinstance(value, dict) else 'items'} each {expected}"
+                elif _is_optional(tp):
+                    expected += " (or none)"
+                raise ConfigError(f.name, expected, list(value) if isinstance(value, tuple) else value)
+
+
 def field_help(cls: type) -> dict[str, str]:
     """One line of meaning per field of the dataclass ``cls``: its ``metadata["help"]``, else the comment
     on the line that declares it, else a ``name: meaning`` (or ``a, b: meaning``) line of the class
@@ -377,6 +476,7 @@ class TrainConfig:
     cache_dir: str | None = None  # decoded renders kept here as uint8 .npy, memory-mapped (ShapeNetR2N2)
     seed: int = 0  # seed of the model's initialisation, the data order, views and augmentations
     max_nonfinite: int = 5  # abort after this many non-finite steps in a row
+    max_bad_samples: int = 20  # distinct unreadable samples skipped (each replaced, logged) before aborting
     log_every: int = 10  # steps between training records in metrics.jsonl
     ckpt_every_steps: int | None = None  # also write checkpoints/last every this many steps
     tensorboard: bool = True  # write TensorBoard scalars to RUN/tensorboard
@@ -384,23 +484,28 @@ class TrainConfig:
     preprocess: dict[str, Any] = field(default_factory=dict)  # PreprocessConfig fields, e.g. {crop_size: 128}
 
     def __post_init__(self):
+        check_domains(self, TRAIN_DOMAINS)
         if self.schedule not in ("cosine", "constant"):
-            raise ValueError(f"config key 'schedule': expected 'cosine' or 'constant', "
-                             f"found {self.schedule!r}")
-        if self.n_views_range is not None:
-            lo, hi = self.n_views_range
-            if not 1 <= lo <= hi:
-                raise ValueError(f"config key 'n_views_range': expected [lo, hi] with 1 <= lo <= hi, "
-                                 f"found {list(self.n_views_range)}")
-        if self.val_every_steps is not None and self.val_every_steps < 1:
-            raise ValueError(f"config key 'val_every_steps': expected >= 1 or None, "
-                             f"found {self.val_every_steps}")
-        if self.threads is not None and self.threads < 1:
-            raise ValueError(f"config key 'threads': expected >= 1 or None, found {self.threads}")
-        for key in ("batch_size", "grad_accum", "n_views", "val_views", "val_every", "epochs",
-                    "max_nonfinite"):
-            if getattr(self, key) < 1:
-                raise ValueError(f"config key {key!r}: expected >= 1, found {getattr(self, key)}")
+            raise ConfigError("schedule", "'cosine' or 'constant'", self.schedule)
+        if self.n_views_range is not None and self.n_views_range[0] > self.n_views_range[1]:
+            raise ConfigError("n_views_range", "[lo, hi] with 1 <= lo <= hi", list(self.n_views_range))
+
+
+# The domain of every number TrainConfig holds, checked once, when an instance is made (so by every
+# override, config file, saved config and preset). ``tests/test_reliability_training.py`` tries them.
+TRAIN_DOMAINS: dict[str, Domain] = {
+    "epochs": at_least(1), "max_steps": at_least(1), "schedule_steps": at_least(1),
+    "time_budget_minutes": above(0), "batch_size": at_least(1),
+    "lr": above(0), "lr_scale": at_least(0), "min_lr_ratio": between(0, 1),
+    "weight_decay": at_least(0), "warmup_steps": at_least(0),
+    "grad_clip": above(0),  # a negative max norm would flip the gradient (clip_grad_norm_ scales by it)
+    "grad_accum": at_least(1), "n_views": at_least(1), "n_views_range": at_least(1),
+    "val_views": at_least(1), "val_every": at_least(1), "val_every_steps": at_least(1),
+    "val_max_objects": at_least(1),
+    "thresholds": Domain(lo=0, hi=1, open_lo=True, open_hi=True, nonempty=True),
+    "threads": at_least(1), "num_workers": at_least(0), "seed": at_least(0), "max_nonfinite": at_least(1),
+    "max_bad_samples": at_least(0), "log_every": at_least(1), "ckpt_every_steps": at_least(1),
+}
 
 
 COMPILE_MIN_STEPS = 2000  # compiling costs 30-60 s on 2 cores and saves ~20 % per step: pays after ~1,500
@@ -469,22 +574,37 @@ def load_train_config(base: TrainConfig | None = None, config_file: str | Path |
         preset = next((layer["preset"] for layer in reversed(layers) if "preset" in layer), "small")
         base = train_config(convert(preset, str, "preset"))
     cfg = base
-    for layer in layers:
-        flat: dict[str, Any] = {}
-        for key, value in layer.items():
-            head, _, sub = key.partition(".")
-            if head in _DICT_KEYS and (sub or key == head):
-                merged = flat.get(head, _known(getattr(cfg, head)))
-                if sub:
-                    merged = {**merged, sub: value}
-                else:
-                    mapping = load_text(value) if isinstance(value, str) and value.strip() else value or {}
-                    if not isinstance(mapping, dict):
-                        raise ValueError(f"config key {key!r}: expected a mapping {{key: value, ...}}, "
-                                         f"found {value!r}")
-                    merged = {**merged, **mapping}
-                flat[head] = merged
+    for n, layer in enumerate(layers):
+        try:
+            cfg = _apply_layer(cfg, layer)
+        except ConfigError as e:
+            if config_file is None or n > 0:
+                raise
+            raise e.where(f"{config_file}: key {e.key!r}") from None
+        except KeyError as e:
+            if config_file is None or n > 0:
+                raise
+            raise KeyError(f"{config_file}: {e.args[0]}") from None
+    return cfg
+
+
+def _apply_layer(cfg: TrainConfig, layer: dict[str, Any]) -> TrainConfig:
+    """``cfg`` with one layer of keys applied (dotted keys merged into the mapping fields)."""
+    flat: dict[str, Any] = {}
+    for key, value in layer.items():
+        head, _, sub = key.partition(".")
+        if head in _DICT_KEYS and (sub or key == head):
+            merged = flat.get(head, _known(getattr(cfg, head)))
+            if sub:
+                merged = {**merged, sub: value}
             else:
-                flat[key] = value
-        cfg = apply_overrides(cfg, flat)
+                mapping = load_text(value) if isinstance(value, str) and value.strip() else value or {}
+                if not isinstance(mapping, dict):
+                    raise ValueError(f"config key {key!r}: expected a mapping {{key: value, ...}}, "
+                                     f"found {value!r}")
+                merged = {**merged, **mapping}
+            flat[head] = merged
+        else:
+            flat[key] = value
+    cfg = apply_overrides(cfg, flat)
     return cfg

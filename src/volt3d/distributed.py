@@ -35,8 +35,9 @@ def pick_device(device: str, *, local_rank: int | None = None, cuda_count: int =
     LOCAL_RANK; None in a single process); ``cuda_count`` the GPUs it sees.
 
     "auto" is "cuda:LOCAL_RANK" where there are GPUs, else "cpu"; "cuda" is "cuda:LOCAL_RANK". A local
-    rank without its GPU is an error (more processes than GPUs on the machine)."""
-    device = str(device).strip().lower()
+    rank without its GPU is an error (more processes than GPUs on the machine), as is "cuda:K" without
+    GPU K, and a name torch does not know (ValueError listing the choices)."""
+    given = device = str(device).strip().lower()
     if device == "auto":
         device = "cuda" if cuda_count > 0 else "cpu"
     if device == "cuda":
@@ -48,6 +49,17 @@ def pick_device(device: str, *, local_rank: int | None = None, cuda_count: int =
             raise RuntimeError(f"LOCAL_RANK {index} has no GPU of its own: {cuda_count} visible; start at "
                                f"most {cuda_count} processes per machine (torchrun --nproc_per_node)")
         return f"cuda:{index}"
+    try:
+        parsed = torch.device(device)
+    except (RuntimeError, ValueError):
+        raise ValueError(f"device {given!r}: expected auto, cpu, cuda or cuda:K (K a GPU index)") from None
+    if parsed.type == "cuda":
+        if cuda_count < 1:
+            raise RuntimeError(f"device {given!r} asked for, but torch sees no CUDA device; use --device cpu "
+                               "(or auto)")
+        if parsed.index is not None and parsed.index >= cuda_count:
+            raise RuntimeError(f"device {given!r}: there is no GPU {parsed.index}, torch sees {cuda_count} "
+                               f"(cuda:0 .. cuda:{cuda_count - 1})")
     return device
 
 

@@ -6,6 +6,10 @@
   validation IoU every epoch, best-by-val and last checkpoints, exact resume, DDP under ``torchrun``
   (processes and devices: :mod:`volt3d.distributed`).
 - :func:`train_one_epoch` and :func:`predict`: the two loops everything else calls.
+- Faults (``docs/reliability.md``): weights are checked finite before every checkpoint write and a
+  non-finite model is never written; one training process per run directory (:mod:`volt3d.rundir`);
+  Ctrl-C stops after the current step, saves ``checkpoints/last`` and raises :class:`TrainingInterrupted`;
+  an unreadable sample is replaced by the next object, logged and counted, up to ``max_bad_samples``.
 - The field's evaluation protocol (``volt3d evaluate``) is :mod:`volt3d.evaluation`, which calls
   :func:`predict`.
 
@@ -23,6 +27,8 @@ import math
 import random
 import shlex
 import shutil
+import signal
+import threading
 import time
 import warnings
 from collections.abc import Callable, Iterator, Sequence
@@ -36,14 +42,22 @@ import yaml
 from tqdm.auto import tqdm
 
 from volt3d import metrics
-from volt3d.checkpoint import atomic_write_json, load_training_state, save_checkpoint
-from volt3d.config import COMPILE_MIN_STEPS, TrainConfig, apply_overrides, to_dict
+from volt3d.checkpoint import (
+    atomic_write_json,
+    healthy_step,
+    load_meta,
+    load_training_state,
+    nonfinite,
+    save_checkpoint,
+)
+from volt3d.config import COMPILE_MIN_STEPS, ConfigError, TrainConfig, apply_overrides, to_dict
 from volt3d.data.r2n2 import ShapeNetR2N2, load_split, split_items
 from volt3d.data.transforms import Preprocess, PreprocessConfig
 from volt3d.distributed import DistInfo, all_reduce, setup_distributed
 from volt3d.fast import bf16_supported, channels_last_views, to_channels_last
 from volt3d.losses import get_loss
 from volt3d.models import create_model
+from volt3d.rundir import RunLock, remove_stale_temporaries
 from volt3d.threads import ThreadGovernor, configure_threads, loader_worker_init
 
 logger = logging.getLogger(__name__)
@@ -55,9 +69,17 @@ def _key_seed(*key: int) -> int:
 
 # ---- data ------------------------------------------------------------------------------------------------
 
+MAX_REPLACEMENTS = 16  # unreadable objects in a row before a batch gives up
+
+
 class _Keyed(torch.utils.data.Dataset):
-    """Passes ``(index, M, epoch)`` keys to a ShapeNetR2N2, so that its draws (view subsets,
-    augmentations, keyed on (seed, epoch, index)) follow the epoch inside persistent workers too."""
+    """Passes ``(index, M, epoch)`` keys (or plain indices) to a ShapeNetR2N2, so that its draws (view
+    subsets, augmentations, keyed on (seed, epoch, index)) follow the epoch inside persistent workers too.
+
+    A sample that cannot be read (a corrupt, truncated or missing render or voxel file, too few renders:
+    the dataset's ValueError or OSError naming the file) is replaced by the next readable object of the
+    split, the same one on every run and resume; the sample's ``skipped`` holds one line per object
+    replaced ("" when none), which the training loop logs and counts against ``max_bad_samples``."""
 
     def __init__(self, dataset: ShapeNetR2N2):
         self.dataset = dataset
@@ -65,10 +87,22 @@ class _Keyed(torch.utils.data.Dataset):
     def __len__(self) -> int:
         return len(self.dataset)
 
-    def __getitem__(self, key: tuple[int, int, int]) -> dict:
-        index, m, epoch = key
-        self.dataset.set_epoch(epoch)
-        return self.dataset[(index, m)]
+    def __getitem__(self, key: int | tuple[int, int, int]) -> dict:
+        index, rest = (key[0], key[1:]) if isinstance(key, tuple) else (key, ())
+        if rest:
+            self.dataset.set_epoch(rest[1])
+        skipped: list[str] = []
+        for k in range(min(len(self.dataset), MAX_REPLACEMENTS)):
+            i = (index + k) % len(self.dataset)
+            try:
+                sample = self.dataset[(i, rest[0]) if rest else i]
+            except (ValueError, OSError) as e:
+                named = isinstance(e, OSError) and e.filename and e.strerror
+                skipped.append(f"{e.filename}: {e.strerror}" if named else " ".join(str(e).split()))
+                continue
+            sample["skipped"] = "\n".join(skipped)
+            return sample
+        raise BadDataError(f"{len(skipped)} objects in a row could not be read, the first: {skipped[0]}")
 
 
 class TrainBatches(torch.utils.data.Sampler):
@@ -218,25 +252,76 @@ class LoopState:
     elapsed: float = 0.0
     best_val: float = -1.0
     nonfinite_streak: int = 0
+    bad_samples: list = dataclasses.field(default_factory=list)  # distinct unreadable samples, as messages
 
 
 class NonFiniteLossError(RuntimeError):
-    pass
+    """Training stopped: the loss, gradient or weights stayed non-finite."""
+
+
+class NonFiniteWeightsError(NonFiniteLossError):
+    """The model's weights hold NaN or inf at a checkpoint: nothing was written."""
+
+
+class BadDataError(ValueError):
+    """More unreadable samples than ``max_bad_samples``."""
+
+
+class TrainingInterrupted(KeyboardInterrupt):
+    """Ctrl-C: training stopped after a step and saved ``checkpoints/last``; the message says where."""
+
+
+def last_good_checkpoint(run: Path) -> str:
+    """``RUN/checkpoints/last (step 12)``: the newest checkpoint of ``run`` that exists, matches its checksums
+    and holds finite weights; or says that there is none."""
+    found = [(step, d) for d in (run / "checkpoints" / n for n in ("last", "last.old", "best"))
+             if (step := healthy_step(d)) is not None]
+    if not found:
+        return "none (no finite checkpoint has been written to this run)"
+    step, d = max(found, key=lambda x: x[0])
+    return f"{d} (step {step})"
+
+
+class _CtrlC:
+    """While training, the first SIGINT (Ctrl-C) asks the loop to stop after the current step (``hit``);
+    a second one raises KeyboardInterrupt at once. Installed only in the main thread."""
+
+    def __init__(self):
+        self.hit, self.installed, self.old = False, False, None
+
+    def __enter__(self) -> _CtrlC:
+        if threading.current_thread() is threading.main_thread():
+            self.old, self.installed = signal.signal(signal.SIGINT, self._handle), True
+        return self
+
+    def _handle(self, signum, frame) -> None:
+        if self.hit:
+            raise KeyboardInterrupt
+        self.hit = True
+        logger.warning("interrupted: stopping after this step to save checkpoints/last "
+                       "(Ctrl-C again to stop at once, without saving)")
+
+    def __exit__(self, *exc) -> None:
+        if self.installed:
+            signal.signal(signal.SIGINT, self.old if self.old is not None else signal.SIG_DFL)
 
 
 def train_one_epoch(model: nn.Module, loader, optimizer: torch.optim.Optimizer, *, state: LoopState,
                     cfg: TrainConfig, info: DistInfo, loss_fn, lr_at: Callable[[LoopState], float],
                     should_stop: Callable[[LoopState], str | None],
-                    on_step: Callable[[dict], None]) -> str | None:
+                    on_step: Callable[[dict], None],
+                    on_bad: Callable[[list[str]], None] | None = None) -> str | None:
     """One pass over ``loader`` (the rest of an epoch, when resumed); ``cfg.grad_accum`` micro-batches per
     optimiser step. A step whose loss or gradient is non-finite is skipped with a warning; after
-    ``cfg.max_nonfinite`` in a row, :class:`NonFiniteLossError`. Returns why it stopped early, or None."""
+    ``cfg.max_nonfinite`` in a row, :class:`NonFiniteLossError`. ``on_bad`` gets the messages of the samples
+    a batch replaced (see ``_Keyed``). Returns why it stopped early, or None."""
     model.train()
     params = [p for p in model.parameters() if p.requires_grad]
     autocast = torch.autocast(info.device.type, dtype=torch.bfloat16, enabled=cfg.bf16)
     optimizer.zero_grad(set_to_none=True)
     micro, finite, losses, objects, t = 0, True, [], 0, time.perf_counter()
     for batch in loader:
+        _report_skipped(batch, on_bad)
         images, voxels = _to_device(batch, info, cfg.channels_last)
         micro += 1
         sync = micro % cfg.grad_accum == 0
@@ -275,7 +360,7 @@ def train_one_epoch(model: nn.Module, loader, optimizer: torch.optim.Optimizer, 
                     f"training aborted: the loss or gradient was non-finite for {state.nonfinite_streak} "
                     f"consecutive steps (last at step {state.step}, epoch {state.epoch}, lr {lr:.3g}). Check "
                     "the data for NaNs, lower lr, set grad_clip, or disable bf16; last good checkpoint: "
-                    f"{Path(cfg.out_dir) / 'checkpoints' / 'last'}")
+                    f"{last_good_checkpoint(Path(cfg.out_dir))}")
         optimizer.zero_grad(set_to_none=True)
         state.step += 1
         finite = True
@@ -293,16 +378,24 @@ def train_one_epoch(model: nn.Module, loader, optimizer: torch.optim.Optimizer, 
     return None
 
 
+def _report_skipped(batch: dict, on_bad: Callable[[list[str]], None] | None) -> None:
+    if on_bad is not None and any(batch.get("skipped", ())):
+        on_bad([line for text in batch["skipped"] for line in text.splitlines() if line])
+
+
 # ---- inference and validation ------------------------------------------------------------------------------
 
 @torch.no_grad()
 def predict(model: nn.Module, loader, *, info: DistInfo, bf16: bool = False, channels_last: bool = False,
-            progress: str | None = None) -> Iterator[tuple[torch.Tensor, torch.Tensor, list[str]]]:
+            progress: str | None = None, on_bad: Callable[[list[str]], None] | None = None,
+            ) -> Iterator[tuple[torch.Tensor, torch.Tensor, list[str]]]:
     """Occupancy probabilities of each batch: yields ``(probs (B, 32, 32, 32) float32, voxels, taxonomy ids)``
-    on the CPU. The sigmoid lives here, at the edge; models return logits."""
+    on the CPU. The sigmoid lives here, at the edge; models return logits. ``on_bad``: see
+    :func:`train_one_epoch`."""
     model.eval()
     autocast = torch.autocast(info.device.type, dtype=torch.bfloat16, enabled=bf16)
     for batch in tqdm(loader, desc=progress, disable=progress is None or not info.main, leave=False):
+        _report_skipped(batch, on_bad)
         images, voxels = _to_device(batch, info, channels_last)
         with autocast:
             logits = model(images)
@@ -310,10 +403,12 @@ def predict(model: nn.Module, loader, *, info: DistInfo, bf16: bool = False, cha
 
 
 def validate(model: nn.Module, loader, *, thresholds: Sequence[float], info: DistInfo, bf16: bool = False,
-             channels_last: bool = False) -> dict[str, float]:
+             channels_last: bool = False, on_bad: Callable[[list[str]], None] | None = None,
+             ) -> dict[str, float]:
     """Sample-weighted mean IoU at each threshold over the (rank-sharded) loader: {"0.3": iou, ...}."""
     sums, n = torch.zeros(len(thresholds), dtype=torch.float64), torch.zeros((), dtype=torch.float64)
-    for probs, voxels, _ in predict(model, loader, info=info, bf16=bf16, channels_last=channels_last):
+    for probs, voxels, _ in predict(model, loader, info=info, bf16=bf16, channels_last=channels_last,
+                                    on_bad=on_bad):
         sums += torch.from_numpy(metrics.iou_batch(probs, voxels, thresholds).sum(0))
         n += len(probs)
     sums, n = all_reduce(info, sums), all_reduce(info, n)
@@ -324,7 +419,10 @@ def validate(model: nn.Module, loader, *, thresholds: Sequence[float], info: Dis
 
 def preprocess_config(cfg: TrainConfig, input_size: int) -> PreprocessConfig:
     """The data's PreprocessConfig for a model of side ``input_size`` with ``cfg.preprocess`` applied."""
-    return apply_overrides(PreprocessConfig(input_size=input_size), cfg.preprocess)
+    try:
+        return apply_overrides(PreprocessConfig(input_size=input_size), cfg.preprocess)
+    except ConfigError as e:
+        raise ConfigError(f"preprocess.{e.key}", e.expected, e.found) from None
 
 
 class _RunLog:
@@ -339,8 +437,11 @@ class _RunLog:
             self.writer = SummaryWriter(str(run / "tensorboard"))
 
     def __call__(self, record: dict) -> None:
-        with open(self.path, "a") as f:
-            f.write(json.dumps({"time": time.time(), **record}) + "\n")
+        try:
+            with open(self.path, "a") as f:
+                f.write(json.dumps({"time": time.time(), **record}) + "\n")
+        except OSError as e:
+            raise OSError(e.errno, f"cannot write {self.path}: {e.strerror or e}", str(self.path)) from e
         if self.writer is not None:
             for key, value in record.items():
                 if isinstance(value, dict):
@@ -364,6 +465,21 @@ def _write_run_files(run: Path, cfg: TrainConfig, command: str | None, resumed: 
             f.write(("# resumed\n" if resumed else "") + command + "\n")
 
 
+def _check_resume(last: Path, cfg: TrainConfig) -> None:
+    """Refuse to resume ``last`` with a batch_size or grad_accum other than its own: the position in the
+    data (``batch_in_epoch``) and the LR schedule count batches of that size."""
+    try:
+        saved = load_meta(last if last.is_dir() else last.with_name("last.old")).get("config") or {}
+    except (OSError, ValueError):
+        return  # load_training_state names what is wrong with it
+    for key in ("batch_size", "grad_accum"):
+        if key in saved and saved[key] != getattr(cfg, key):
+            raise ValueError(f"cannot resume {last} with {key} {getattr(cfg, key)}: it was trained with "
+                             f"{key} {saved[key]}, and its position in the data and its LR schedule count "
+                             f"batches of that size; resume with {key}={saved[key]}, or train into a new "
+                             "directory")
+
+
 def train(cfg: TrainConfig, *, resume: bool = False, command: str | Sequence[str] | None = None) -> Path:
     """Train ``cfg.model`` on ``cfg.data_root``; returns the run directory ``cfg.out_dir``.
 
@@ -371,8 +487,15 @@ def train(cfg: TrainConfig, *, resume: bool = False, command: str | Sequence[str
     ``metrics.jsonl``, ``tensorboard/``, ``checkpoints/best`` (highest val IoU; its meta holds the val
     threshold) and ``checkpoints/last`` (with optimiser and RNG state). ``resume=True`` continues from
     ``checkpoints/last`` exactly where it stopped (same weights as an uninterrupted run, on CPU); without
-    a last checkpoint it starts afresh. Stops at ``epochs``, ``max_steps`` or the time budget, whichever
-    comes first, then validates and checkpoints. Run under ``torchrun`` for DDP.
+    a last checkpoint it starts afresh; with another ``batch_size`` or ``grad_accum`` it refuses. Stops at
+    ``epochs``, ``max_steps`` or the time budget, whichever comes first, then validates and checkpoints.
+    Run under ``torchrun`` for DDP.
+
+    Faults: the run directory is locked for the run (:class:`volt3d.rundir.RunLockedError` when another
+    process trains into it) and temporaries of an interrupted write are removed; a checkpoint is never
+    written from non-finite weights (:class:`NonFiniteWeightsError`, naming the last good checkpoint);
+    Ctrl-C saves ``checkpoints/last`` after the current step and raises :class:`TrainingInterrupted`;
+    unreadable samples are replaced and counted (:class:`BadDataError` past ``max_bad_samples``).
     """
     info = setup_distributed(cfg.device)
     if cfg.bf16 and not bf16_supported(info.device):
@@ -381,6 +504,10 @@ def train(cfg: TrainConfig, *, resume: bool = False, command: str | Sequence[str
                           RuntimeWarning, stacklevel=2)
         cfg = dataclasses.replace(cfg, bf16=False)
     run = Path(cfg.out_dir)
+    if run.exists() and not run.is_dir():
+        raise NotADirectoryError(20, f"the run directory {run} is a file: give a directory (--out, out_dir)",
+                                 str(run))
+    loss_fn = get_loss(cfg.loss)
     if isinstance(command, list | tuple):
         command = shlex.join(command)
     torch.manual_seed(cfg.seed)
@@ -401,7 +528,28 @@ def train(cfg: TrainConfig, *, resume: bool = False, command: str | Sequence[str
     elif info.main:
         warnings.warn(f"no val objects in {split_file or 'the packaged split'}: no validation, no best "
                       "checkpoint", RuntimeWarning, stacklevel=2)
+    sampler = TrainBatches(len(train_set), cfg.batch_size, n_views=cfg.n_views,
+                           n_views_range=cfg.n_views_range, accum=cfg.grad_accum, rank=info.rank,
+                           world=info.world, seed=cfg.seed)
+    last = run / "checkpoints" / "last"
+    with contextlib.ExitStack() as stack:
+        if info.main:  # from here on, this process alone writes the run directory
+            stack.enter_context(RunLock(run))
+            remove_stale_temporaries(run, run / "checkpoints")
+        ctrl_c = stack.enter_context(_CtrlC())
+        resumed = resume and (last.is_dir() or last.with_name("last.old").is_dir())
+        if resumed:
+            _check_resume(last, cfg)
+        elif resume and info.main:
+            logger.info(f"no checkpoint in {last}: starting afresh")
+        return _train(cfg, info=info, run=run, model=model, pre=pre, loss_fn=loss_fn, train_set=train_set,
+                      val_set=val_set, sampler=sampler, resumed=resumed, command=command, ctrl_c=ctrl_c)
 
+
+def _train(cfg: TrainConfig, *, info: DistInfo, run: Path, model: nn.Module, pre: PreprocessConfig, loss_fn,
+           train_set: ShapeNetR2N2, val_set: ShapeNetR2N2 | None, sampler: TrainBatches, resumed: bool,
+           command: str | None, ctrl_c: _CtrlC) -> Path:
+    """The body of :func:`train`, with the run directory locked and the data checked."""
     governor = None
     if info.device.type == "cpu" and (cfg.threads is not None or info.world == 1):
         # Under torchrun the launcher's OMP_NUM_THREADS (one per process by default) stands.
@@ -413,11 +561,8 @@ def train(cfg: TrainConfig, *, resume: bool = False, command: str | Sequence[str
     optimizer = build_optimizer(model, cfg)
     state = LoopState()
     last, best = run / "checkpoints" / "last", run / "checkpoints" / "best"
-    resumed = resume and (last.is_dir() or last.with_name("last.old").is_dir())
     if resumed:
         state = LoopState(**load_training_state(last, model, optimizer, map_location=info.device))
-    elif resume and info.main:
-        logger.info(f"no checkpoint in {last}: starting afresh")
     if info.main:
         run.mkdir(parents=True, exist_ok=True)
         _write_run_files(run, cfg, command, resumed)
@@ -426,15 +571,12 @@ def train(cfg: TrainConfig, *, resume: bool = False, command: str | Sequence[str
         ids = [info.device] if info.device.type == "cuda" else None
         net = nn.parallel.DistributedDataParallel(model, device_ids=ids)
 
-    sampler = TrainBatches(len(train_set), cfg.batch_size, n_views=cfg.n_views,
-                           n_views_range=cfg.n_views_range, accum=cfg.grad_accum, rank=info.rank,
-                           world=info.world, seed=cfg.seed)
     loader = _loader(_Keyed(train_set), batch_sampler=sampler, device=info.device,
                      num_workers=cfg.num_workers)
     val_loader = None
     if val_set is not None:
         val_idx = list(range(len(val_set)))[: cfg.val_max_objects][info.rank :: info.world]
-        val_loader = _loader(val_set, indices=val_idx, batch_size=cfg.batch_size, device=info.device,
+        val_loader = _loader(_Keyed(val_set), indices=val_idx, batch_size=cfg.batch_size, device=info.device,
                              num_workers=cfg.num_workers)
     steps_per_epoch = sampler.batches // cfg.grad_accum
     horizon = cfg.schedule_steps or cfg.max_steps or cfg.epochs * steps_per_epoch
@@ -456,8 +598,15 @@ def train(cfg: TrainConfig, *, resume: bool = False, command: str | Sequence[str
         return cfg.lr * lr_factor(s.step, horizon=horizon, warmup=cfg.warmup_steps, schedule=cfg.schedule,
                                   min_ratio=cfg.min_lr_ratio, time_fraction=frac)
 
+    def interrupted() -> bool:
+        if info.world == 1:
+            return ctrl_c.hit
+        return bool(all_reduce(info, torch.tensor(float(ctrl_c.hit)), dist.ReduceOp.MAX) > 0)
+
     def should_stop(s: LoopState) -> str | None:
         clock(s)
+        if interrupted():
+            return "interrupted"
         if cfg.max_steps is not None and s.step >= cfg.max_steps:
             return "max_steps"
         out_of_time = torch.tensor(float(budget is not None and s.elapsed >= budget))
@@ -475,12 +624,35 @@ def train(cfg: TrainConfig, *, resume: bool = False, command: str | Sequence[str
         if governor is not None:
             governor.update()
         if record and log is not None:
+            if state.bad_samples:
+                record["bad_samples"] = len(state.bad_samples)
             log({"split": "train", **record})
             bar.set_postfix(loss=f"{record['loss']:.4f}" if record["loss"] is not None else "nan",
                             obj_s=f"{record['objects_per_s']:.1f}", M=record["views"])
 
+    def on_bad(messages: list[str]) -> None:
+        for message in messages:
+            if message in state.bad_samples:
+                continue
+            state.bad_samples.append(message)
+            n = len(state.bad_samples)
+            if n > cfg.max_bad_samples:
+                raise BadDataError(
+                    f"training aborted: {n} unreadable samples, more than max_bad_samples="
+                    f"{cfg.max_bad_samples} (the first: {state.bad_samples[0]}); check the data with "
+                    f"`volt3d data check {cfg.data_root}`. Last good checkpoint: {last_good_checkpoint(run)}")
+            if info.main:
+                logger.warning(f"skipped an unreadable sample ({n} so far, at most max_bad_samples="
+                               f"{cfg.max_bad_samples}), replaced by the next object: {message}")
+
     def checkpoint(s: LoopState, val: dict[str, float] | None) -> None:
         clock(s)
+        bad = nonfinite(model.state_dict())  # every rank, so that all stop together
+        if bad:
+            raise NonFiniteWeightsError(
+                f"training aborted at step {s.step}: the model's weights hold NaN or inf ({len(bad)} "
+                f"tensors, e.g. {bad[0]!r}), so no checkpoint was written over a finite one. Last good "
+                f"checkpoint: {last_good_checkpoint(run)}. Lower lr, set grad_clip, or disable bf16")
         if info.main:
             meta = dict(step=s.step, epoch=s.epoch, preprocess=to_dict(pre), config=to_dict(cfg), metrics={})
             if val:
@@ -498,7 +670,7 @@ def train(cfg: TrainConfig, *, resume: bool = False, command: str | Sequence[str
     def validate_and_checkpoint(s: LoopState) -> None:
         validated[0] = s.step
         val = validate(model, val_loader, thresholds=cfg.thresholds, info=info, bf16=cfg.bf16,
-                       channels_last=cfg.channels_last) if val_loader is not None else None
+                       channels_last=cfg.channels_last, on_bad=on_bad) if val_loader is not None else None
         if log is not None and val:
             log({"split": "val", "step": s.step, "epoch": s.epoch, "val_iou": val,
                  "val_iou_best_threshold": max(val.values())})
@@ -515,12 +687,15 @@ def train(cfg: TrainConfig, *, resume: bool = False, command: str | Sequence[str
     try:
         while stop is None:
             sampler.set_epoch(state.epoch, skip=state.batch_in_epoch)
-            stop = train_one_epoch(net, loader, optimizer, state=state, cfg=cfg, info=info,
-                                   loss_fn=get_loss(cfg.loss), lr_at=lr_at, should_stop=should_stop,
-                                   on_step=on_step)
+            stop = train_one_epoch(net, loader, optimizer, state=state, cfg=cfg, info=info, loss_fn=loss_fn,
+                                   lr_at=lr_at, should_stop=should_stop, on_step=on_step, on_bad=on_bad)
             if stop is None:
                 state.epoch, state.batch_in_epoch = state.epoch + 1, 0
                 stop = done(state)
+            if stop == "interrupted":
+                checkpoint(state, None)
+                raise TrainingInterrupted(f"interrupted at step {state.step}: saved {last}; continue with "
+                                          "--resume (resume=True)")
             if stop is None and state.epoch % cfg.val_every:
                 continue
             validate_and_checkpoint(state)
@@ -528,7 +703,10 @@ def train(cfg: TrainConfig, *, resume: bool = False, command: str | Sequence[str
         bar.close()
         if log is not None:
             if stop:
-                log({"split": "train", "step": state.step, "epoch": state.epoch, "stopped": stop,
-                     "elapsed_s": state.elapsed})
+                record = {"split": "train", "step": state.step, "epoch": state.epoch, "stopped": stop,
+                          "elapsed_s": state.elapsed}
+                if state.bad_samples:
+                    record.update(bad_samples=len(state.bad_samples), bad_sample_messages=state.bad_samples)
+                log(record)
             log.close()
     return run

@@ -15,6 +15,7 @@ Sigmoid is applied here, at the edge: models return logits.
 from __future__ import annotations
 
 import dataclasses
+import io
 import os
 from collections.abc import Sequence
 from pathlib import Path
@@ -223,10 +224,14 @@ def to_mesh(grid: Any, threshold: float = 0.3, method: str = "marching_cubes",
 
 
 def _atomic_write(path: Path, payload: bytes) -> None:
+    """``payload`` to ``path`` through a temporary name beside it; an OSError (disk full, read-only) names
+    ``path`` and leaves neither a partial file nor the temporary behind."""
     tmp = path.with_name(f".{path.name}.{os.getpid()}.tmp")
     try:
         tmp.write_bytes(payload)
         os.replace(tmp, path)
+    except OSError as e:
+        raise OSError(e.errno, f"cannot write {path}: {e.strerror or e}", str(path)) from e
     finally:
         tmp.unlink(missing_ok=True)
 
@@ -249,13 +254,13 @@ def save(grid_or_mesh: Any, path: str | os.PathLike, *, threshold: float = 0.3,
             raise ValueError(f"output {path}: {ext} stores a voxel grid; save the grid, not a mesh")
         grid = _as_grid(grid_or_mesh)
         if ext == ".npy":
-            tmp = path.with_name(f".{path.name}.{os.getpid()}.tmp.npy")
-            np.save(tmp, grid)
-            os.replace(tmp, path)
+            buffer = io.BytesIO()
+            np.save(buffer, grid)
+            _atomic_write(path, buffer.getvalue())
         else:
-            from volt3d.data.binvox import write_binvox
+            from volt3d.data.binvox import binvox_bytes
 
-            write_binvox(path, grid > threshold, scale=1.0, translate=(0.0, 0.0, 0.0))
+            _atomic_write(path, binvox_bytes(grid > threshold, scale=1.0, translate=(0.0, 0.0, 0.0)))
         return path
     mesh = grid_or_mesh if isinstance(grid_or_mesh, trimesh.Trimesh) else to_mesh(
         grid_or_mesh, threshold, method=method, smooth=smooth)

@@ -23,6 +23,7 @@ from __future__ import annotations
 
 import os
 import resource
+import signal
 import time
 
 CLOCK_TICKS = os.sysconf("SC_CLK_TCK") if hasattr(os, "sysconf") else 100
@@ -49,7 +50,9 @@ def configure_threads(threads: int | None = None) -> int:
 
 def loader_worker_init(worker_id: int) -> None:
     """``worker_init_fn`` of every volt3d DataLoader: idle scheduling priority (see the module
-    docstring); silently left as it is where the OS refuses."""
+    docstring); silently left as it is where the OS refuses. Workers ignore Ctrl-C (SIGINT reaches the
+    whole process group): the main process decides what an interrupt means and stops them itself."""
+    signal.signal(signal.SIGINT, signal.SIG_IGN)
     try:
         os.nice(19)
         os.sched_setscheduler(0, os.SCHED_IDLE, os.sched_param(0))

@@ -186,20 +186,48 @@ def main(argv: list[str] | None = None) -> int:
         for note in getattr(args, "_deprecated", None) or []:
             logger.warning(note)
         return int(args.func(args) or 0)
+    except KeyboardInterrupt as e:  # Ctrl-C; `volt3d train` saved a checkpoint first and says where
+        if args.debug:
+            raise
+        print(f"volt3d {command}: {one_line(e) or 'interrupted'}", file=sys.stderr)
+        return 130
     except ModuleNotFoundError as e:
         if args.debug:
             raise
         print(_missing_module(e, command), file=sys.stderr)
         return 1
-    except (FileNotFoundError, ValueError, KeyError, RuntimeError) as e:
+    except (OSError, ValueError, KeyError, RuntimeError) as e:  # expected failures: input, I/O, device
         if args.debug:
             raise
-        message = e.args[0] if isinstance(e, KeyError) and e.args else e
-        print(f"volt3d {command}: error: {message}", file=sys.stderr)
+        print(f"volt3d {command}: error: {one_line(e)}", file=sys.stderr)
+        return 1
+    except Exception as e:  # noqa: BLE001  (a bug: still one line, the traceback with --debug)
+        if args.debug:
+            raise
+        print(f"volt3d {command}: error: unexpected {type(e).__name__}: {one_line(e)} (a bug in volt3d? "
+              "--debug shows the traceback to report)", file=sys.stderr)
         return 1
     finally:
         root.removeHandler(handler)
         root.setLevel(old_level)
+
+
+def one_line(e: BaseException) -> str:
+    """The message of ``e`` on one line: an OSError as ``FILE: reason``; a DataLoader worker's re-raised
+    error (whose message carries the worker's traceback) as its last line; whitespace runs collapsed."""
+    if isinstance(e, KeyError) and e.args:
+        text = str(e.args[0])
+    elif isinstance(e, OSError) and e.strerror:
+        named = not e.filename or str(e.filename) in e.strerror
+        text = e.strerror if named else f"{e.filename}: {e.strerror}"
+    else:
+        text = str(e)
+    if "Original Traceback" in text:
+        lines = [line for line in text.splitlines() if line.strip()]
+        last = lines[-1] if lines else text
+        head, sep, rest = last.partition(": ")
+        text = rest if sep and head.isidentifier() else last
+    return " ".join(text.split())
 
 
 if __name__ == "__main__":

@@ -38,6 +38,7 @@ def _views(text: str) -> list[int]:
 
 def _train_config(args: argparse.Namespace):
     from volt3d.config import (
+        ConfigError,
         TrainConfig,
         apply_overrides,
         load_train_config,
@@ -60,16 +61,47 @@ def _train_config(args: argparse.Namespace):
         raise ValueError("no run directory: pass --out RUN (e.g. --out runs/evolt)")
     saved = Path(out) / "config.json" if out else None
     if args.resume and saved is not None and saved.is_file():
-        base = apply_overrides(TrainConfig(), json.loads(saved.read_text()))
+        base = _saved_config(saved, TrainConfig, apply_overrides)
     else:
         base = None
         if args.preset is not None:
             base = train_config(args.preset)
-    cfg = load_train_config(base, args.config, {**flags, **pairs})
+    try:
+        cfg = load_train_config(base, args.config, {**flags, **pairs})
+    except ConfigError as e:
+        if e.key in flags and e.key not in pairs and e.where_text is None:
+            raise e.where(FLAGS[e.key]) from None
+        raise
     if not cfg.data_root and not args.print_config:
         raise ValueError("no data root: pass --data ROOT (a ShapeNet-R2N2 layout, e.g. written by "
                          "volt3d data generate)")
     return cfg
+
+
+# The TrainConfig keys that `volt3d train` flags set: an error in one names the flag.
+FLAGS = {"model": "--model", "preset": "--preset", "data_root": "--data", "out_dir": "--out",
+         "split_file": "--split-file", "epochs": "--epochs", "max_steps": "--max-steps",
+         "time_budget_minutes": "--time-budget", "device": "--device", "threads": "--threads",
+         "num_workers": "--workers"}
+
+
+def _saved_config(path: Path, config_class, apply_overrides):
+    """The configuration a run saved (``RUN/config.json``), the base of ``--resume``; errors name the file."""
+    from volt3d.config import ConfigError
+
+    try:
+        saved = json.loads(path.read_text())
+    except (UnicodeDecodeError, json.JSONDecodeError) as e:
+        raise ValueError(f"{path} is not valid JSON ({e}): the run's saved configuration is damaged; restore "
+                         "it (its config.yaml holds the same) or train into a new --out") from None
+    if not isinstance(saved, dict):
+        raise ValueError(f"{path}: expected a mapping of config keys, found {type(saved).__name__}")
+    try:
+        return apply_overrides(config_class(), saved)
+    except ConfigError as e:
+        raise e.where(f"{path}: key {e.key!r}") from None
+    except KeyError as e:
+        raise KeyError(f"{path}: {e.args[0]}") from None
 
 
 _NOT_RECORDED = ("func", "command", "debug", "verbose", "quiet", "progress", "print_config")

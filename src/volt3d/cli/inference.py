@@ -83,6 +83,15 @@ def register(subparsers: argparse._SubParsersAction) -> None:
                    help=f"most pixels per image, in millions (default {MAX_PIXELS / 1e6:.0f})")
     a.add_argument("--max-file-mb", type=float, default=MAX_FILE_BYTES / 2**20,
                    help=f"largest file per image, MiB (default {MAX_FILE_BYTES / 2**20:.0f})")
+    a.add_argument("--max-request-megapixels", type=float, default=100.0,
+                   help="most pixels of all images of one request together, in millions (default 100)")
+    a.add_argument("--max-request-seconds", type=float, default=60.0,
+                   help="time budget for preparing one request's images (default 60)")
+    a.add_argument("--concurrency", type=int, default=2,
+                   help="requests prepared at once; the model runs one at a time (default 2)")
+    a.add_argument("--keep-minutes", type=float, default=15.0,
+                   help="uploads and the files sent back are removed this long after they were made "
+                        "(default 15)")
     a.add_argument("--device", default="auto", help=DEVICE_HELP)
     a.add_argument("--threads", type=int, default=None, metavar="N", help=THREADS_HELP)
     a.add_argument("--fast", action=argparse.BooleanOptionalAction, default=True,
@@ -140,8 +149,19 @@ def run_app(args: argparse.Namespace) -> int:
     from volt3d.app import AppLimits, serve
 
     _threads(args)
-    limits = AppLimits(max_images=args.max_images, max_pixels=int(args.max_megapixels * 1e6),
-                       max_bytes=int(args.max_file_mb * 2**20))
+    from volt3d.config import ConfigError
+
+    flags = {"max_images": "--max-images", "max_pixels": "--max-megapixels", "max_bytes": "--max-file-mb",
+             "max_request_pixels": "--max-request-megapixels", "max_request_seconds": "--max-request-seconds",
+             "concurrency": "--concurrency", "keep_seconds": "--keep-minutes"}
+    try:
+        limits = AppLimits(max_images=args.max_images, max_pixels=int(args.max_megapixels * 1e6),
+                           max_bytes=int(args.max_file_mb * 2**20),
+                           max_request_pixels=int(args.max_request_megapixels * 1e6),
+                           max_request_seconds=args.max_request_seconds, concurrency=args.concurrency,
+                           keep_seconds=round(args.keep_minutes * 60))
+    except ConfigError as e:
+        raise e.where(flags.get(e.key, e.key)) from None
     serve(args.checkpoint, host=args.host, port=args.port, data_root=args.data, limits=limits,
           device=args.device, fast=args.fast, compile=args.compile)
     return 0

@@ -35,6 +35,8 @@ import numpy as np
 import torch
 import torch.nn.functional as F
 
+from volt3d.config import ConfigError, above, at_least, between, check_domains
+
 IMAGENET_MEAN = (0.485, 0.456, 0.406)
 IMAGENET_STD = (0.229, 0.224, 0.225)
 # AlexNet's PCA of ImageNet RGB (images in [0, 1]): eigenvalues and eigenvectors (columns).
@@ -95,6 +97,21 @@ class PreprocessConfig:
     background_styles: tuple[str, ...] = ()
     blur_sigma: float = 0.0
     pixel_noise_std: float = 0.0
+
+    def __post_init__(self):
+        check_domains(self, PREPROCESS_DOMAINS)
+        if self.train_background is not None and self.train_background[0] > self.train_background[1]:
+            raise ConfigError("train_background", "[lo, hi] with lo <= hi", list(self.train_background))
+
+
+# The domain of every number of PreprocessConfig (``volt3d.config.check_domains``), checked when one is made.
+PREPROCESS_DOMAINS = {
+    "input_size": at_least(1), "crop_size": at_least(1), "train_background": between(0, 255),
+    "test_background": between(0, 255), "brightness": between(0, 1), "contrast": between(0, 1),
+    "saturation": between(0, 1), "lighting_std": at_least(0), "mean": between(0, 1), "std": above(0),
+    "hue": between(0, 0.5), "greyscale_probability": between(0, 1), "blur_sigma": at_least(0),
+    "pixel_noise_std": at_least(0),
+}
 
 
 BACKGROUND_STYLES = ("flat", "colour", "gradient", "noise")

@@ -1,0 +1,206 @@
+"""Reliability of `volt3d app` (docs/reliability.md): concurrent identical requests all succeed, the model
+runs one request at a time, a request's files go after it, per-request pixel and time budgets, every bad
+upload a message naming the user's file. The load test (20 HTTP clients) is benchmarks/bench_app_load.py."""
+
+from __future__ import annotations
+
+import shutil
+import threading
+import time
+from concurrent.futures import ThreadPoolExecutor
+from pathlib import Path
+
+import numpy as np
+import pytest
+import torch
+from reliability import cli, one_error_line
+
+from volt3d import app as app_module
+from volt3d.app import AppBackend, AppLimits
+from volt3d.checkpoint import save_checkpoint
+from volt3d.models import create_model
+
+pytestmark = pytest.mark.usefixtures("one_thread")
+TINY = {"input_size": 32, "small_channels": [8, 16], "d": 32, "heads": 2, "d_ff": 64, "enc_layers": 1,
+        "dec_layers": 1}
+
+
+@pytest.fixture(scope="module")
+def ckpt(tmp_path_factory) -> Path:
+    torch.manual_seed(0)
+    model = create_model("evolt", "small", occupancy_prior=0.3, **TINY)
+    return save_checkpoint(tmp_path_factory.mktemp("ckpt") / "best", model, {"threshold": 0.3})
+
+
+@pytest.fixture(scope="module")
+def uploads(sample_root, tmp_path_factory) -> dict[str, str]:
+    folder = tmp_path_factory.mktemp("uploads")
+    renders = sorted((sample_root / "ShapeNetRendering").glob("03001627/*/rendering/0[0-2].png"))
+    out = {f"view{i}.png": str(shutil.copy(p, folder / f"view{i}.png")) for i, p in enumerate(renders)}
+    (folder / "notes.png").write_text("not a picture\n")
+    (folder / "cut.png").write_bytes(Path(renders[0]).read_bytes()[:300])
+    out.update(notes=str(folder / "notes.png"), cut=str(folder / "cut.png"))
+    return out
+
+
+def backend(ckpt, workdir: Path, **limits) -> AppBackend:
+    return AppBackend(ckpt, workdir=workdir, limits=AppLimits(**limits), device="cpu", result_grace_s=0.2)
+
+
+def views(uploads) -> list[str]:
+    return [uploads[f"view{i}.png"] for i in range(3)]
+
+
+def files_under(folder: Path) -> list[Path]:
+    return [p for p in folder.rglob("*") if p.is_file()]
+
+
+def test_concurrent_identical_requests_all_succeed_one_model_call_at_a_time(ckpt, uploads, tmp_path, fault):
+    case = fault("app", "8 identical requests at once (threads), the same 3 images each")
+    b = backend(ckpt, tmp_path)
+    active, most = [0], [0]
+    lock = threading.Lock()
+    runner = b.model.runner
+
+    def watched(x):
+        with lock:
+            active[0] += 1
+            most[0] = max(most[0], active[0])
+        time.sleep(0.02)  # long enough for an unguarded second call to overlap
+        try:
+            return runner(x)
+        finally:
+            with lock:
+                active[0] -= 1
+
+    b.model.runner = watched
+    with ThreadPoolExecutor(8) as pool:
+        replies = list(pool.map(lambda _: b.handle(views(uploads), 0.3), range(8)))
+    assert most[0] == 1
+    assert len({r.folder for r in replies}) == 8
+    for r in replies:
+        np.testing.assert_array_equal(r.grid, replies[0].grid)
+        assert [p.suffix for p in r.paths] == [".glb", ".obj", ".binvox"] and len(r.seen) == 3
+        assert all(p.suffix == ".png" and p.parent == r.folder for p in r.seen)  # files, never arrays
+    case.saw("8 of 8 reconstructed, identical grids; each request in a folder of its own; the model ran one "
+             "request at a time (at most 1 inside it)")
+    time.sleep(0.6)
+    assert files_under(tmp_path) == []
+    case.kept("yes: every request answered; its files removed 0.2 s (the grace) after it")
+
+
+def test_a_failed_request_leaves_no_file(ckpt, uploads, tmp_path, fault):
+    case = fault("app", "a request whose second image is a truncated PNG")
+    b = backend(ckpt, tmp_path)
+    with pytest.raises(ValueError) as e:
+        b.handle([uploads["view0.png"], uploads["cut"]], 0.3)
+    assert case.saw(str(e.value)).startswith("cut.png: ")
+    assert files_under(tmp_path) == []
+    case.kept("yes: nothing left on the server")
+
+    case = fault("app", "re-meshing at a threshold above every voxel")
+    grid = b.reconstruct(views(uploads))[0]
+    with pytest.raises(ValueError) as e:
+        b.export(grid, round(float(grid.max()) + 0.01, 2))
+    assert "no voxel is above threshold" in case.saw(str(e.value))
+    assert files_under(tmp_path) == []
+    case.kept("yes: nothing left; the previous mesh stays on the page")
+
+
+def test_a_request_over_its_pixel_budget_is_refused_before_decoding(ckpt, uploads, tmp_path, monkeypatch,
+                                                                   fault):
+    case = fault("app", "3 images of 137² px each with a budget of 50,000 px per request")
+    b = backend(ckpt, tmp_path, max_request_pixels=50_000)
+    decoded = []
+    monkeypatch.setattr(app_module, "prepare_image", lambda *a, **k: decoded.append(a))
+    with pytest.raises(ValueError) as e:
+        b.reconstruct(views(uploads))
+    assert "3 images of 0.1 MP in all; the limit per request is 0.1 MP" in case.saw(str(e.value))
+    assert decoded == []
+    case.kept("n/a: refused from the headers, before any image was decoded")
+
+
+def test_a_request_over_its_time_budget_is_stopped(ckpt, uploads, tmp_path, fault):
+    case = fault("app", "a request whose images take longer to prepare than its time budget")
+    b = backend(ckpt, tmp_path, max_request_seconds=1e-6)
+    with pytest.raises(ValueError) as e:
+        b.handle(views(uploads), 0.3)
+    assert "took longer than this request's 1e-06 s budget (1 of 3 done)" in case.saw(str(e.value))
+    assert files_under(tmp_path) == []
+    case.kept("yes: the slot is freed for the next request; nothing left")
+
+
+UPLOADS = {
+    "no image at all": (lambda u: [], {}, "Upload 1 to 24 images"),
+    "25 images (the limit is 24)": (lambda u: [u["view0.png"]] * 25, {},
+                                    "25 images uploaded; the limit is 24"),
+    "a text file named notes.png": (lambda u: [u["notes"]], {}, "notes.png: not an image"),
+    "a file of a type that is not an image (readme.txt)": (lambda u: ["/srv/readme.txt"], {},
+                                                           "readme.txt: not an image"),
+    "an upload that expired (removed after `--keep-minutes`) before Reconstruct was pressed": (
+        lambda u: [str(Path(u["view0.png"]).with_name("expired.png"))], {"keep_seconds": 600},
+        "expired.png: no longer on the server (uploads are kept 10 min): upload it again."),
+    "an image over the per-file byte limit": (lambda u: [u["view0.png"]], {"max_bytes": 1000},
+                                              "view0.png: file is"),
+    "an image over the per-image pixel limit": (lambda u: [u["view0.png"]], {"max_pixels": 10_000},
+                                                "view0.png: 137×137 = 0.0 MP, the limit is 0 MP"),
+}
+
+
+@pytest.mark.parametrize("name", list(UPLOADS))
+def test_a_bad_upload_is_a_message_naming_the_users_file(name, ckpt, uploads, tmp_path, fault):
+    case = fault("app", name)
+    files, limits, expected = UPLOADS[name]
+    b = backend(ckpt, tmp_path, **limits)
+    with pytest.raises(ValueError) as e:
+        b.handle(files(uploads), 0.3)
+    message = case.saw(str(e.value))
+    assert expected in message and str(tmp_path) not in message and "/uploads" not in message
+    assert files_under(tmp_path) == []
+    case.kept("yes: nothing left on the server; the page keeps its state")
+
+
+def test_limits_outside_their_domain_are_one_line(capsys, fault):
+    case = fault("app", "`volt3d app --concurrency 0`")
+    code, err = cli(capsys, "app", "--concurrency", 0)
+    line = case.saw(one_error_line(err, "app"))
+    assert code == 1 and "--concurrency: expected an integer >= 1, found 0" in line
+    case.kept("n/a: refused before the server starts")
+
+
+@pytest.mark.slow
+def test_concurrent_identical_uploads_over_http(ckpt, uploads, tmp_path, monkeypatch, fault):
+    """The page served on 127.0.0.1, 6 clients uploading the same images at once, every output downloaded."""
+    pytest.importorskip("gradio")
+    from gradio_client import Client, handle_file
+
+    case = fault("app", "6 HTTP clients at once uploading the same 3 images (upload, queue, every download)")
+    work = tmp_path / "work"
+    work.mkdir()
+    monkeypatch.setenv("HF_HUB_OFFLINE", "1")
+    demo = app_module.build_app(ckpt, workdir=work, limits=AppLimits(), device="cpu")
+    demo.queue(default_concurrency_limit=2, max_size=16)
+    _, url, _ = demo.launch(prevent_thread_lock=True, server_name="127.0.0.1", server_port=None, quiet=True,
+                            **{k: v for k, v in app_module.launch_kwargs("127.0.0.1", 0, AppLimits()).items()
+                               if k not in ("server_name", "server_port")})
+    client = Client(url, verbose=False, download_files=str(tmp_path / "downloads"), analytics_enabled=False)
+    try:  # one client, 6 jobs at once: each uploads, queues and downloads on its own connection
+        images = [handle_file(p) for p in views(uploads)]
+        jobs = [client.submit(images, 0.3, api_name="/run") for _ in range(6)]
+        counts = []
+        for job in jobs:
+            viewer, seen, downloads, status = job.result(timeout=120)[:4]
+            assert str(status).startswith("Reconstructed from 3 view(s)")
+            outputs = [viewer, *downloads, *[s["image"] if isinstance(s, dict) else s[0] for s in seen]]
+            for f in outputs:
+                path = Path(f["path"] if isinstance(f, dict) else f)
+                assert path.is_file() and path.stat().st_size > 0, path
+            counts.append(len(outputs))
+    finally:
+        client.close()
+        demo.close()
+    assert counts == [7] * 6
+    empty = [p for p in work.rglob("tmp*") if p.is_file() and p.stat().st_size == 0]
+    assert empty == []  # gr.File's own preprocessing leaves one per uploaded file
+    case.saw("6 of 6 answered, each with its 7 files (mesh, 3 downloads, 3 views) complete")
+    case.kept("yes: no request dropped; no empty temporary left per upload")

@@ -1,0 +1,185 @@
+"""Reliability of `volt3d reconstruct` (docs/reliability.md): every bad image, output or checkpoint is one
+line naming it, exit 1, and nothing half-written is left where the output was to go."""
+
+from __future__ import annotations
+
+import json
+import os
+import shutil
+import struct
+import zlib
+from pathlib import Path
+
+import numpy as np
+import pytest
+import torch
+from PIL import Image
+from reliability import cli, one_error_line
+
+from volt3d.checkpoint import save_checkpoint
+from volt3d.models import create_model
+
+pytestmark = pytest.mark.usefixtures("one_thread")
+TINY = {"input_size": 32, "small_channels": [8, 16], "d": 32, "heads": 2, "d_ff": 64, "enc_layers": 1,
+        "dec_layers": 1}
+
+
+@pytest.fixture(scope="module")
+def ckpt(tmp_path_factory) -> Path:
+    torch.manual_seed(0)
+    model = create_model("evolt", "small", occupancy_prior=0.3, **TINY)
+    return save_checkpoint(tmp_path_factory.mktemp("ckpt") / "best", model, {"threshold": 0.3})
+
+
+@pytest.fixture(scope="module")
+def views(sample_root) -> list[Path]:
+    return sorted((sample_root / "ShapeNetRendering").glob("03001627/*/rendering/0[0-2].png"))
+
+
+def _png_header_only(path: Path, side: int) -> Path:
+    """A PNG whose header claims side × side pixels (a few hundred bytes on disk: a decompression bomb)."""
+    def chunk(kind: bytes, data: bytes) -> bytes:
+        return struct.pack(">I", len(data)) + kind + data + struct.pack(">I", zlib.crc32(kind + data))
+    ihdr = struct.pack(">IIBBBBB", side, side, 8, 2, 0, 0, 0)
+    path.write_bytes(b"\x89PNG\r\n\x1a\n" + chunk(b"IHDR", ihdr) + chunk(b"IDAT", zlib.compress(b"\0" * 64))
+                     + chunk(b"IEND", b""))
+    return path
+
+
+def _bad_inputs(tmp: Path, views: list[Path]) -> dict[str, tuple[list, str]]:
+    """name -> (extra arguments, what the error line must say)."""
+    text = tmp / "notes.png"
+    text.write_text("not a picture\n")
+    cut = tmp / "cut.png"
+    cut.write_bytes(views[0].read_bytes()[:200])
+    empty = tmp / "empty.png"
+    empty.write_bytes(b"")
+    folder = tmp / "folder.png"
+    folder.mkdir()
+    bomb = _png_header_only(tmp / "bomb.png", 60_000)
+    out = str(tmp / "out" / "object.glb")
+    v = [str(p) for p in views]
+    return {
+        "an image that does not exist": ([str(tmp / "nope.png"), "--out", out], "nope.png: no such file"),
+        "a text file named .png": ([str(text), "--out", out], "notes.png: not an image"),
+        "a truncated PNG": ([str(cut), "--out", out], "cut.png: "),
+        "an empty file": ([str(empty), "--out", out], "empty.png: empty file"),
+        "a directory given as an image": ([str(folder), "--out", out], "folder.png: is a directory"),
+        "a PNG whose header claims 60,000 × 60,000 px": ([str(bomb), "--out", out], "bomb.png: "),
+        "`--out` with an unknown extension": ([*v, "--out", str(tmp / "out" / "object.stl")],
+                                              "unknown extension '.stl'"),
+        "`--out` that is a directory": ([*v, "--out", str(tmp / "out.glb")], "is a directory"),
+        "`--out` in a directory that does not exist": ([*v, "--out", str(tmp / "no" / "such" / "o.glb")],
+                                                       "output directory"),
+        "`--threshold 1.5`": ([*v, "--out", out, "--threshold", "1.5"], "--threshold must be in (0, 1)"),
+        "more images than `--max-views`": ([*v, "--out", out, "--max-views", "2"],
+                                           "3 images given, the limit"),
+        "two masks for three images": ([*v, "--out", out, "--mask", v[0], v[1]], "2 masks for 3 images"),
+    }
+
+
+CASES = ["an image that does not exist", "a text file named .png", "a truncated PNG", "an empty file",
+         "a directory given as an image", "a PNG whose header claims 60,000 × 60,000 px",
+         "`--out` with an unknown extension", "`--out` that is a directory",
+         "`--out` in a directory that does not exist", "`--threshold 1.5`", "more images than `--max-views`",
+         "two masks for three images"]
+
+
+@pytest.mark.parametrize("name", CASES)
+def test_bad_input_is_one_line_naming_it(name, ckpt, views, tmp_path, capsys, fault):
+    case = fault("reconstruct", name)
+    (tmp_path / "out").mkdir()
+    (tmp_path / "out.glb").mkdir()
+    args, expected = _bad_inputs(tmp_path, views)[name]
+    code, err = cli(capsys, "reconstruct", "--checkpoint", ckpt, *args)
+    line = case.saw(one_error_line(err, "reconstruct"))
+    assert code == 1 and expected in line and len(err.splitlines()) == 1, err
+    assert list((tmp_path / "out").iterdir()) == []
+    case.kept("nothing written where the output was to go")
+
+
+def _flip(path: Path) -> None:
+    data = bytearray(path.read_bytes())
+    data[len(data) // 2] ^= 0x04
+    path.write_bytes(bytes(data))
+
+
+def _model_is_text(path: Path) -> None:
+    meta = json.loads((path / "meta.json").read_text())
+    (path / "meta.json").write_text(json.dumps({**meta, "model": "evolt"}))
+
+
+CHECKPOINTS = {
+    "`--checkpoint` that does not exist": (None, "no checkpoint at"),
+    "`--checkpoint` with one bit flipped in its weights": (lambda p: _flip(p / "model.safetensors"),
+                                                           "model.safetensors is corrupt: its sha256"),
+    "`--checkpoint` whose meta.json names its model as text": (_model_is_text,
+                                                               "key 'model': expected an object"),
+    "`--checkpoint` whose meta.json is cut short": (
+        lambda p: (p / "meta.json").write_text((p / "meta.json").read_text()[:40]), "is not valid JSON"),
+}
+
+
+@pytest.mark.parametrize("name", list(CHECKPOINTS))
+def test_a_bad_checkpoint_is_one_line_naming_it(name, ckpt, views, tmp_path, capsys, fault):
+    case = fault("reconstruct", name)
+    spoil, expected = CHECKPOINTS[name]
+    path = tmp_path / "missing"
+    if spoil is not None:
+        path = Path(shutil.copytree(ckpt, tmp_path / "ckpt"))
+        spoil(path)
+    out = tmp_path / "object.glb"
+    code, err = cli(capsys, "reconstruct", "--checkpoint", path, *views, "--out", out)
+    line = case.saw(one_error_line(err, "reconstruct"))
+    assert code == 1 and expected in line and str(path) in line
+    assert not out.exists()
+    case.kept("nothing written")
+
+
+def test_cuda_without_cuda_is_one_line(ckpt, views, tmp_path, capsys, fault):
+    if torch.cuda.is_available():
+        pytest.skip("this machine has CUDA")
+    case = fault("reconstruct", "`--device cuda:0` on a machine without CUDA")
+    code, err = cli(capsys, "reconstruct", "--checkpoint", ckpt, *views, "--out", tmp_path / "o.glb",
+                    "--device", "cuda:0")
+    assert code == 1 and "torch sees no CUDA device; use --device cpu" in case.saw(one_error_line(err,
+                                                                                                  "reconstruct"))
+    case.kept("nothing written")
+
+
+@pytest.mark.parametrize("ext", [".glb", ".npy", ".binvox"])
+def test_a_full_disk_leaves_no_partial_output(ext, ckpt, views, tmp_path, capsys, fault):
+    case = fault("reconstruct", f"the disk is full when the {ext} output is written (ENOSPC, /dev/full)")
+    out = tmp_path / f"object{ext}"
+    tmp = out.with_name(f".{out.name}.{os.getpid()}.tmp")
+    tmp.symlink_to("/dev/full")  # where the atomic write puts its bytes first
+    code, err = cli(capsys, "reconstruct", "--checkpoint", ckpt, *views, "--out", out, "--threshold", "0.2")
+    line = case.saw(one_error_line(err, "reconstruct"))
+    assert code == 1 and f"cannot write {out}: No space left on device" in line
+    assert sorted(tmp_path.iterdir()) == []
+    case.kept("yes: no partial output, no temporary left")
+
+
+def test_photos_without_alpha(ckpt, views, tmp_path, capsys, fault):
+    rgba = np.asarray(Image.open(views[0]).convert("RGBA")).astype(np.float32)
+    a = rgba[..., 3:] / 255.0
+    h, w = a.shape[:2]
+    backgrounds = {"noise": np.random.default_rng(0).integers(0, 256, (h, w, 3)),
+                   "gradient": np.linspace(60, 250, w)[None, :, None] * np.ones((h, 1, 3))}
+    for name, bg in backgrounds.items():
+        Image.fromarray((rgba[..., :3] * a + bg * (1 - a)).astype(np.uint8)).save(tmp_path / f"{name}.jpg")
+
+    case = fault("reconstruct", "an RGB photo whose background is noise (no plain background to matte)")
+    out = tmp_path / "out" / "object.npy"
+    out.parent.mkdir()
+    code, err = cli(capsys, "reconstruct", "--checkpoint", ckpt, tmp_path / "noise.jpg", "--out", out)
+    line = case.saw(one_error_line(err, "reconstruct"))
+    assert code == 1 and "noise.jpg: no object found against the background" in line
+    assert not out.exists()
+    case.kept("nothing written")
+
+    case = fault("reconstruct", "an RGB photo on a gradient background")
+    code, err = cli(capsys, "reconstruct", "--checkpoint", ckpt, tmp_path / "gradient.jpg", "--out", out)
+    assert code == 0 and out.is_file() and np.load(out).shape == (32, 32, 32)
+    assert "gradient.jpg: no alpha channel; mask estimated" in case.saw(err.splitlines()[-1])
+    case.kept("yes: the output is written")
