@@ -53,6 +53,12 @@ AUGMENT = {
     "blur_sigma": 1.0,
     "pixel_noise_std": 0.02,
 }
+LABELS = {
+    "generator v1": "generator v1",
+    "+ shapes": "+ shapes (v2 shapes, v1 materials)",
+    "+ materials": "+ materials (v2 shapes and v2 materials)",
+    "+ augmentation": "+ augmentation (v2 data, AUGMENT on)",
+}
 # name -> (generator flags of its data, None for the large v1 set; extra preprocess options)
 ROWS = {
     "generator v1": (None, {}),
@@ -173,7 +179,7 @@ def write_doc(record: dict, args) -> None:
     cats = sorted({c for r in runs.values() for c in r["real_per_category_24"]})
     rows = [
         [
-            name,
+            LABELS[name],
             r["test_iou"],
             r["test_category_prior"],
             r["real_iou_24"],
@@ -193,7 +199,7 @@ def write_doc(record: dict, args) -> None:
         + ", ".join(f"{k}={v}" for k, v in record["recipe"].items() if k != "model")
         + "; its threshold and checkpoint chosen on its own procedural val subset (390 objects). "
         "`procedural test`: its own test subset (1,300 objects, 24 views). `real`: the seven objects of "
-        "`../shared/data/shapenet-r2n2-real` (one per category: a noisy figure, ±0.1 per category), "
+        "`../shared/data/shapenet-r2n2-real` (one per category, so a noisy figure), "
         "composited on the evaluation grey like every test image. The category mean shape is computed "
         "from each row's own training objects. Augmentation: "
         + ", ".join(f"{k}={v}" for k, v in record["augment"].items())
