@@ -120,6 +120,24 @@ def table_tests(path: Path) -> list[str]:
 # ---- what the cases share ------------------------------------------------------------------------------
 
 # What the command-line cases train: the tiny EVolT of test_engine, one thread, no bf16 emulation.
+# The tiny EVolT of the reconstruct, checkpoint and app cases (test_engine's TINY keeps the small preset's
+# 2x2 pooling here).
+TINY_MODEL = {"input_size": 32, "small_channels": [8, 16], "d": 32, "heads": 2, "d_ff": 64, "enc_layers": 1,
+              "dec_layers": 1}
+
+
+def tiny_checkpoint(path: Path) -> Path:
+    """A seeded tiny EVolT saved to ``path``, threshold 0.3 (occupancy prior 0.3: some voxels are on)."""
+    import torch
+
+    from volt3d.checkpoint import save_checkpoint
+    from volt3d.models import create_model
+
+    torch.manual_seed(0)
+    model = create_model("evolt", "small", occupancy_prior=0.3, **TINY_MODEL)
+    return save_checkpoint(path, model, {"threshold": 0.3})
+
+
 TINY_RUN = dict(model="evolt", preset="small", model_overrides=TINY, batch_size=2, n_views=3,
                 n_views_range=None, val_views=2, lr=3e-3, warmup_steps=2, num_workers=0, threads=1,
                 bf16=False, tensorboard=False, log_every=1, epochs=100, preprocess={"horizontal_flip": False})

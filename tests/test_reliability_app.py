@@ -12,24 +12,17 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-import torch
-from reliability import cli, one_error_line
+from reliability import cli, one_error_line, tiny_checkpoint
 
 from volt3d import app as app_module
 from volt3d.app import AppBackend, AppLimits
-from volt3d.checkpoint import save_checkpoint
-from volt3d.models import create_model
 
 pytestmark = pytest.mark.usefixtures("one_thread")
-TINY = {"input_size": 32, "small_channels": [8, 16], "d": 32, "heads": 2, "d_ff": 64, "enc_layers": 1,
-        "dec_layers": 1}
 
 
 @pytest.fixture(scope="module")
 def ckpt(tmp_path_factory) -> Path:
-    torch.manual_seed(0)
-    model = create_model("evolt", "small", occupancy_prior=0.3, **TINY)
-    return save_checkpoint(tmp_path_factory.mktemp("ckpt") / "best", model, {"threshold": 0.3})
+    return tiny_checkpoint(tmp_path_factory.mktemp("ckpt") / "best")
 
 
 @pytest.fixture(scope="module")

@@ -10,13 +10,11 @@ import shutil
 
 import pytest
 import torch
+from reliability import TINY_MODEL as TINY
 
 import volt3d
 from volt3d import checkpoint as ck
 from volt3d.models import create_model
-
-TINY = {"input_size": 32, "small_channels": [8, 16], "d": 32, "heads": 2, "d_ff": 64, "enc_layers": 1,
-        "dec_layers": 1}
 
 
 @pytest.fixture(scope="module")
