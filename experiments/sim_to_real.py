@@ -11,8 +11,9 @@ real objects of ``../shared/data/shapenet-r2n2-real`` (never trained on, never u
   run of ``experiments/data_scaling.py`` (same split, recipe and steps), reused, not retrained;
 - ``+ shapes``: ``volt3d data generate --shapes v2 --materials v1``;
 - ``+ materials``: ``--generator v2`` (v2 shapes and v2 materials);
-- ``+ augmentation``: the same data, with the domain-randomisation options of ``PreprocessConfig``
-  (``AUGMENT``) on.
+- ``+ colour``, ``+ backgrounds``, ``+ blur and noise``: the ``+ materials`` data with one group of the
+  domain-randomisation options of ``PreprocessConfig`` on (``GROUPS``), so each is measured alone;
+- ``+ augmentation``: the same data, with all of them (``AUGMENT``) on.
 
 The v2 sets are generated here (``--train-per-category 400``, seed 0) under ``--work``. Writes
 ``runs/sim-to-real/sim_to_real.json`` and ``docs/sim-to-real.md``.
@@ -57,13 +58,23 @@ LABELS = {
     "generator v1": "generator v1",
     "+ shapes": "+ shapes (v2 shapes, v1 materials)",
     "+ materials": "+ materials (v2 shapes and v2 materials)",
+    "+ colour": "+ colour jitter only (hue, greyscale)",
+    "+ backgrounds": "+ random backgrounds only",
+    "+ blur and noise": "+ blur and pixel noise only",
     "+ augmentation": "+ augmentation (v2 data, AUGMENT on)",
+}
+# the augmentation set measured one group at a time (issue 12, item 3)
+GROUPS = {
+    "+ colour": ("hue", "greyscale_probability"),
+    "+ backgrounds": ("background_styles",),
+    "+ blur and noise": ("blur_sigma", "pixel_noise_std"),
 }
 # name -> (generator flags of its data, None for the large v1 set; extra preprocess options)
 ROWS = {
     "generator v1": (None, {}),
     "+ shapes": (["--shapes", "v2", "--materials", "v1"], {}),
     "+ materials": (["--generator", "v2"], {}),
+    **{name: (["--generator", "v2"], {k: AUGMENT[k] for k in keys}) for name, keys in GROUPS.items()},
     "+ augmentation": (["--generator", "v2"], AUGMENT),
 }
 
