@@ -87,8 +87,11 @@ def weights(run: Path, name: str = "last") -> dict[str, torch.Tensor]:
 
 
 def test_resume_is_exact(data, tmp_path):
-    """N steps in one go == N/2 steps, stop, resume, N/2 more: mid-epoch, random view counts, augmented."""
-    kw = dict(n_views_range=[1, 3], schedule_steps=6)
+    """N steps in one go == N/2 steps, stop, resume, N/2 more: mid-epoch, random view counts, augmented.
+
+    The thread count is fixed: by default the ThreadGovernor follows the machine's load, and a float sum
+    split over 1 or 2 threads rounds differently (the suite under load once failed here that way)."""
+    kw = dict(n_views_range=[1, 3], schedule_steps=6, threads=1)
     full = engine.train(config(data, tmp_path / "full", max_steps=6, **kw))
     half = config(data, tmp_path / "half", max_steps=3, **kw)
     at_half = weights(engine.train(half))
@@ -100,7 +103,7 @@ def test_resume_is_exact(data, tmp_path):
     a, b = weights(full), weights(resumed)
     assert a.keys() == b.keys()
     for k in a:
-        torch.testing.assert_close(a[k], b[k], rtol=0, atol=1e-6, msg=k)
+        torch.testing.assert_close(a[k], b[k], rtol=0, atol=1e-6, msg=lambda m, k=k: f"{k}: {m}")
     assert any(not torch.equal(a[k], at_half[k]) for k in a)  # the second half did train
     log = [json.loads(x) for x in (tmp_path / "half" / "metrics.jsonl").read_text().splitlines()]
     assert [r["step"] for r in log if r.get("split") == "train" and "loss" in r] == [1, 2, 3, 4, 5, 6]
