@@ -109,6 +109,26 @@ def test_resume_is_exact(data, tmp_path):
     assert [r["step"] for r in log if r.get("split") == "train" and "loss" in r] == [1, 2, 3, 4, 5, 6]
 
 
+def test_init_from_fine_tunes_from_a_checkpoint(data, tmp_path):
+    """init_from starts a run at another run's weights (optimiser, step afresh); another model is refused."""
+    source = engine.train(config(data, tmp_path / "source", max_steps=3, threads=1))
+    start = weights(source)
+    tuned = engine.train(config(data, tmp_path / "tuned", max_steps=1, threads=1, lr=1e-9, warmup_steps=0,
+                                init_from=str(source / "checkpoints" / "last")))
+    state = json.loads((tuned / "checkpoints" / "last" / "training_state.json").read_text())
+    assert state["loop"]["step"] == 1
+    after, fresh = weights(tuned), weights(engine.train(config(data, tmp_path / "fresh", max_steps=1,
+                                                                threads=1, lr=1e-9, warmup_steps=0)))
+    start = {k: v for k, v in start.items() if "running_" not in k and "num_batches" not in k}  # not BN stats
+    for k in start:  # one step at lr 1e-9 moves no weight by more than ~1e-9
+        torch.testing.assert_close(after[k], start[k], rtol=0, atol=1e-6, msg=lambda m, k=k: f"{k}: {m}")
+    assert any(not torch.allclose(fresh[k], start[k], atol=1e-3) for k in start)  # not the fresh init
+    other = {**TINY, "d": 16, "d_ff": 32}
+    with pytest.raises(ValueError, match=r"init_from .*source.*does not fit this run's model"):
+        engine.train(config(data, tmp_path / "other", max_steps=1, model_overrides=other,
+                            init_from=str(source / "checkpoints" / "last")))
+
+
 def test_nonfinite_steps_are_skipped_then_abort(data, tmp_path, monkeypatch):
     calls = {"n": 0}
 

@@ -552,6 +552,23 @@ def load_model(path: str | Path, map_location: str | torch.device = "cpu") -> tu
     return model, meta
 
 
+def init_weights(model: nn.Module, path: str | Path) -> dict[str, Any]:
+    """Copy the weights of checkpoint ``path`` (a directory, a file or a shipped name) into ``model``: how
+    a run fine-tunes (``TrainConfig.init_from``). Only the weights: the optimiser, step and RNG start
+    afresh. The checkpoint must be of the same model (name, preset and overrides, so every key and shape
+    fits); otherwise the error names it and both models. Returns the checkpoint's meta."""
+    source, meta = load_model(path)
+    missing, unexpected, shapes = _mismatch(model.state_dict(), source.state_dict())
+    if missing or unexpected or shapes:
+        raise ValueError(f"init_from {path}: its model {_describe(meta['model'])} does not fit this run's "
+                         f"model: {len(missing)} missing keys {missing[:3]}, {len(unexpected)} unexpected "
+                         f"keys {unexpected[:3]}, {len(shapes)} shape mismatches {shapes[:3]}")
+    with torch.no_grad():
+        for name, tensor in model.state_dict().items():
+            tensor.copy_(source.state_dict()[name])
+    return meta
+
+
 def load_training_state(path: str | Path, model: nn.Module, optimizer: torch.optim.Optimizer | None = None,
                         map_location: str | torch.device = "cpu") -> dict[str, Any]:
     """Restore weights, optimiser and RNG states from a resumable checkpoint; return the loop state."""

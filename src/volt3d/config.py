@@ -475,6 +475,7 @@ class TrainConfig:
     num_workers: int = 2  # DataLoader worker processes (--workers)
     cache_dir: str | None = None  # decoded renders kept here as uint8 .npy, memory-mapped (ShapeNetR2N2)
     seed: int = 0  # seed of the model's initialisation, the data order, views and augmentations
+    init_from: str | None = None  # fine-tune: start from this checkpoint's weights (path or shipped name)
     max_nonfinite: int = 5  # abort after this many non-finite steps in a row
     max_bad_samples: int = 20  # distinct unreadable samples skipped (each replaced, logged) before aborting
     log_every: int = 10  # steps between training records in metrics.jsonl

@@ -45,6 +45,7 @@ from volt3d import metrics
 from volt3d.checkpoint import (
     atomic_write_json,
     healthy_step,
+    init_weights,
     load_meta,
     load_training_state,
     nonfinite,
@@ -563,6 +564,8 @@ def _train(cfg: TrainConfig, *, info: DistInfo, run: Path, model: nn.Module, pre
     last, best = run / "checkpoints" / "last", run / "checkpoints" / "best"
     if resumed:
         state = LoopState(**load_training_state(last, model, optimizer, map_location=info.device))
+    elif cfg.init_from:
+        init_weights(model, cfg.init_from)
     if info.main:
         run.mkdir(parents=True, exist_ok=True)
         _write_run_files(run, cfg, command, resumed)
