@@ -5,7 +5,7 @@ Training set-up: 8 random views per object, training augmentations on, input 128
 sample objects under new ids (loading speed only; never train on them) and, with ``--root``, the
 train split of that root (e.g. ``volt3d data generate`` output).
 
-    .venv/bin/volt3d data generate --out /tmp/gen_bench --per-category 62 --seed 1 --workers 2
+    .venv/bin/volt3d data generate --out /tmp/gen_bench --per-category 62 --seed 1 --workers 2 --generator v1
     .venv/bin/python benchmarks/bench_loading.py --root /tmp/gen_bench   # -> benchmarks/loading.{json,md}
 """
 

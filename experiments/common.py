@@ -16,7 +16,8 @@ from typing import Any
 
 ROOT = Path(__file__).resolve().parents[1]
 
-# The large set: `volt3d data generate --out data/procedural-13-large --per-category 2858 --seed 0`.
+# The large set: `volt3d data generate --out data/procedural-13-large --per-category 2858 --seed 0
+# --generator v1`.
 DEFAULT_DATA = Path(os.environ.get("VOLT3D_LARGE_DATA", ROOT / "data" / "procedural-13-large"))
 # The sweep's committed record (experiments/recipe_sweep.py writes runs/sweep/sweep.json; it is copied here).
 SWEEP_RECORD = ROOT / "results" / "issue11" / "sweep.json"

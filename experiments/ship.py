@@ -20,7 +20,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parent))
 
 from common import DEFAULT_DATA, ROOT, load_record  # noqa: E402
 
-DATA_COMMAND = "volt3d data generate --out DATA --per-category 2858 --seed 0 --workers 2"
+DATA_COMMAND = "volt3d data generate --out DATA --per-category 2858 --seed 0 --workers 2 --generator v1"
 
 
 def write_card(meta: dict, record: dict, path: Path, weights: Path) -> None:

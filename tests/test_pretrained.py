@@ -12,11 +12,13 @@ import pytest
 import volt3d
 from volt3d import checkpoint, metrics
 from volt3d.cli import main
+from volt3d.cli.engine import shipped_data
 from volt3d.data.binvox import read_binvox
 from volt3d.data.procedural import generate as gen
 from volt3d.data.procedural.shapes import FAMILIES
 
-LARGE_PER_CATEGORY, LARGE_SEED = 2858, 0  # the large set the model was trained on (docs/pretrained.md)
+# The set whose split the model was trained on (its meta; docs/pretrained.md): objects, seed, generator.
+LARGE_PER_CATEGORY, LARGE_SEED, GENERATOR = shipped_data("evolt-small")
 PER_CATEGORY = 2  # test objects generated here, per category: 26 in all
 # Mean IoU of these 26 objects measured when the weights were shipped (2026-12-15): 0.7576 at 24 views,
 # 0.6762 at 1 view; the floors leave a margin for other CPUs' bf16 rounding and Mesa versions. The
@@ -29,7 +31,7 @@ IOU_FLOOR_1 = 0.60
 def fresh(tmp_path_factory) -> list[tuple[str, Path, Path]]:
     """(taxonomy id, rendering dir, binvox) of PER_CATEGORY test-split objects per category, made now."""
     idx = {t: gen.split_indices(LARGE_PER_CATEGORY, LARGE_SEED, t, "test")[:PER_CATEGORY] for t in FAMILIES}
-    out = gen.generate_objects(tmp_path_factory.mktemp("fresh"), idx, LARGE_SEED)
+    out = gen.generate_objects(tmp_path_factory.mktemp("fresh"), idx, LARGE_SEED, GENERATOR)
     return [(e["taxonomy_id"], out / "ShapeNetRendering" / e["taxonomy_id"] / m / "rendering",
              out / "ShapeNetVox32" / e["taxonomy_id"] / m / "model.binvox")
             for e in json.loads((out / "ShapeNet.json").read_text()) for m in e["test"]]

@@ -52,9 +52,9 @@ def _objects(root: Path):
 
 @pytest.fixture(scope="module")
 def dataset(tmp_path_factory) -> Path:
-    """Two objects of every category, seed 0, one process."""
+    """Two objects of every category, seed 0, one process, generator v1 (whose bytes are recorded)."""
     return gen.generate_dataset(
-        tmp_path_factory.mktemp("proc") / "all", per_category=2, seed=0, progress=False
+        tmp_path_factory.mktemp("proc") / "all", per_category=2, seed=0, progress=False, config=gen.V1
     )
 
 
@@ -282,9 +282,10 @@ def test_render_statistics_in_the_real_range(dataset):
 
 
 def test_same_arguments_same_bytes_with_any_worker_count(dataset, tmp_path):
-    one = gen.generate_dataset(tmp_path / "one", per_category=2, seed=0, categories=SUBSET, progress=False)
+    one = gen.generate_dataset(tmp_path / "one", per_category=2, seed=0, categories=SUBSET, progress=False,
+                               config=gen.V1)
     two = gen.generate_dataset(
-        tmp_path / "two", per_category=2, seed=0, workers=2, categories=SUBSET, progress=False
+        tmp_path / "two", per_category=2, seed=0, workers=2, categories=SUBSET, progress=False, config=gen.V1
     )
     assert _files(one, skip=()) == _files(two, skip=())
     full = _files(dataset)
@@ -299,13 +300,22 @@ def test_a_few_objects_of_a_large_set_without_the_set(dataset, tmp_path):
     assert pair in ([0, 1], [1, 0])
     test_idx = gen.split_indices(2858, 0, chair, "test")
     assert len(test_idx) == 572 and len(gen.split_indices(2858, 0, chair, "val")) == 286
-    out = gen.generate_objects(tmp_path / "few", {chair: [1], "04379243": [0]}, seed=0)
+    out = gen.generate_objects(tmp_path / "few", {chair: [1], "04379243": [0]}, seed=0, config=gen.V1)
     split = json.loads((out / "ShapeNet.json").read_text())
     assert [(e["taxonomy_id"], e["test"], e["train"], e["val"]) for e in split] == [
         (chair, [gen.model_id(0, chair, 1)], [], []), ("04379243", [gen.model_id(0, "04379243", 0)], [], [])]
     full = _files(dataset)
     few = _files(out)
     assert len(few) == 2 * 27 and all(full[k] == v for k, v in few.items())
+    # per_category: each object is listed under its split in a set of that size (the set's own split
+    # file), here in two processes; the bytes are the same.
+    both = gen.generate_objects(tmp_path / "split", {chair: [0, 1]}, seed=0, config=gen.V1, per_category=2,
+                                workers=2)
+    ours = json.loads((both / "ShapeNet.json").read_text())
+    theirs = [e for e in json.loads((dataset / "ShapeNet.json").read_text()) if e["taxonomy_id"] == chair]
+    assert ours == theirs and sorted(ours[0]["train"] + ours[0]["test"]) == sorted(gen.model_id(0, chair, i)
+                                                                                   for i in (0, 1))
+    assert all(full[k] == v for k, v in _files(both).items())
 
 
 def test_interrupted_run_resumes(tmp_path, monkeypatch):
@@ -509,9 +519,9 @@ def test_v2_dataset_is_r2n2_and_records_its_generator(tmp_path):
     for tax, mid in _objects(root):
         assert _object_ious(root, tax, mid) >= (0.75 if FAMILIES[tax][0] in THIN else 0.85), (tax, mid)
     with pytest.raises(ValueError, match="asked for shapes=v1 materials=v1"):
-        gen.generate_dataset(root, per_category=2, seed=0, categories=SUBSET, progress=False)
-    v1_root = gen.generate_objects(tmp_path / "v1", {"03001627": [0]}, seed=0)
-    assert gen.read_generator(v1_root) == gen.GeneratorConfig()
+        gen.generate_dataset(root, per_category=2, seed=0, categories=SUBSET, progress=False, config=gen.V1)
+    v1_root = gen.generate_objects(tmp_path / "v1", {"03001627": [0]}, seed=0, config=gen.V1)
+    assert gen.read_generator(v1_root) == gen.V1
     assert not (v1_root / gen.GENERATOR_FILE).exists()
     with pytest.raises(ValueError, match="shapes=v1 materials=v1, asked for shapes=v1 materials=v2"):
         gen.generate_objects(v1_root, {"03001627": [1]}, seed=0, config=gen.GeneratorConfig("v1", "v2"))
@@ -526,4 +536,9 @@ def test_cli_generator_flags(tmp_path):
     assert main(["data", "generate", "--out", str(out), "--per-category", "1", "--categories", "lamp",
                  "--generator", "v2", "--shapes", "v1", "--workers", "1"]) == 0
     assert gen.read_generator(out) == gen.GeneratorConfig("v1", "v2")
+    # v2 is the default, in the library and on the command line.
+    assert gen.GeneratorConfig() == gen.DEFAULT == gen.GeneratorConfig("v2", "v2")
+    assert main(["data", "generate", "--out", str(tmp_path / "plain"), "--per-category", "1", "--categories",
+                 "lamp", "--workers", "1"]) == 0
+    assert gen.read_generator(tmp_path / "plain") == gen.DEFAULT
 

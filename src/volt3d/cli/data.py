@@ -99,9 +99,10 @@ def register(subparsers: argparse._SubParsersAction) -> None:
         metavar="CAT",
         help="restrict to these categories (taxonomy ids or names, e.g. chair 04379243); default: all 13",
     )
-    gen.add_argument("--generator", choices=("v1", "v2"), default="v1",
-                     help="generator version of both shapes and materials (default: v1, the generator of the "
-                          "shipped set, byte for byte); see docs/generator.md")
+    gen.add_argument("--generator", choices=("v1", "v2"), default="v2",
+                     help="generator version of both shapes and materials (default: v2, closer to real "
+                          "ShapeNet; v1: the generator of the 37,154-object large set, byte for byte); see "
+                          "docs/generator.md")
     gen.add_argument("--shapes", choices=("v1", "v2"), default=None,
                      help="shape grammars only, overriding --generator (v2: office, club and rocking chairs, "
                           "sectional sofas, more lamps, aeroplanes, cars, boats, benches, tables)")

@@ -256,9 +256,18 @@ def run_demo(out: Path, *, per_category: int = 40, steps: int = DEMO_STEPS, minu
     return write_report([run, *compare], out)
 
 
-# The data of the shipped model (docs/pretrained.md): `volt3d data generate --per-category 2858 --seed 0`.
-SHIPPED_DATA = (2858, 0)
 UNSEEN_PER_CATEGORY = 8
+
+
+def shipped_data(name: str = "evolt-small"):
+    """(objects per category, seed, generator) of the set whose split the shipped model ``name`` was
+    trained and chosen on (its meta's ``pretrained.data``; docs/pretrained.md): the test split of that
+    set is what the model never saw."""
+    from volt3d.checkpoint import load_meta
+    from volt3d.data.procedural.generate import GeneratorConfig
+
+    data = load_meta(name)["pretrained"]["data"]
+    return data["per_category"], data["seed"], GeneratorConfig(**data["generator"])
 
 
 def _compare_with_shipped(out: Path, best: Path, per_category: int, views, workers: int, progress: bool,
@@ -281,12 +290,12 @@ def _compare_with_shipped(out: Path, best: Path, per_category: int, views, worke
     except FileNotFoundError as e:
         logger.warning(f"no shipped model to compare with: {e}")
         return []
-    data, (n, seed) = out / "unseen", SHIPPED_DATA
+    data, (n, seed, generator) = out / "unseen", shipped_data()
     dirs = {"demo-evolt-small": best, "pretrained-evolt-small": "evolt-small"}
     step(f"3/6 the demo's model and the shipped evolt-small on {unseen} unseen objects per category")
     if not (data / "ShapeNet.json").is_file():
         generate_objects(data, {t: [i for i in split_indices(n, seed, t, "test") if i >= per_category]
-                                [:unseen] for t in FAMILIES}, seed)
+                                [:unseen] for t in FAMILIES}, seed, generator)
     for name, ckpt in dirs.items():
         d = out / "compare" / name
         if not (d / "eval" / "results.json").is_file():

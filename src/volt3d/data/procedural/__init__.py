@@ -4,7 +4,7 @@
 and an inside test) coloured by ``materials``; ``render`` draws the 24 views, ``voxelize`` the 32³
 grid, and ``generate.generate_dataset`` writes ShapeNetRendering/, ShapeNetVox32/ and ShapeNet.json.
 
-Two generator versions (``generate.GeneratorConfig``; docs/generator.md): v1, the default, writes
-the bytes of the shipped set; v2 widens the grammars (``shapes_*_v2``) and textures the parts
+Two generator versions (``generate.GeneratorConfig``; docs/generator.md): v1 writes the bytes of the
+37,154-object large set; v2, the default, widens the grammars (``shapes_*_v2``) and textures the parts
 (``materials.dress``, ``textures``), each half switchable on its own.
 """

@@ -18,11 +18,12 @@ Resumable: each object is written into a temporary directory and moved into plac
 first, voxels last), so an object is complete iff its ``model.binvox`` exists; a rerun skips those
 and redoes the rest. One run per ``out_dir`` at a time.
 
-Versions: ``GeneratorConfig(shapes, materials)``, each "v1" (the default) or "v2", chosen separately
-so that an ablation can add the v2 shapes, then the v2 materials. v1/v1 writes exactly the bytes it
-always wrote and nothing else; any other choice also writes ``generator.json`` at the root (read back
-to refuse resuming a root with another generator). Object ids, views and splits do not depend on
-the version: object ``index`` is the same draw of views under every version.
+Versions: ``GeneratorConfig(shapes, materials)``, each "v1" or "v2" (the default, ``DEFAULT``), chosen
+separately so that an ablation can add the v2 shapes, then the v2 materials. v1/v1 writes exactly the
+bytes it always wrote and nothing else (a root without ``generator.json`` is v1's); any other choice
+also writes ``generator.json`` at the root (read back to refuse resuming a root with another
+generator). Object ids, views and splits do not depend on the version: object ``index`` is the same
+draw of views under every version.
 """
 
 from __future__ import annotations
@@ -54,10 +55,11 @@ GENERATOR_FILE = "generator.json"
 @dataclasses.dataclass(frozen=True)
 class GeneratorConfig:
     """Which grammars draw the shapes and which materials dress them: "v1" or "v2" each
-    (docs/generator.md). v1/v1 is the generator of the shipped 37,154-object set."""
+    (docs/generator.md). v2/v2 is the default: its models score higher on real ShapeNet renders
+    (docs/sim-to-real.md). v1/v1 is the generator of the 37,154-object large set."""
 
-    shapes: str = "v1"
-    materials: str = "v1"
+    shapes: str = "v2"
+    materials: str = "v2"
 
     def __post_init__(self):
         for what in ("shapes", "materials"):
@@ -69,6 +71,10 @@ class GeneratorConfig:
         return self.shapes == "v1" and self.materials == "v1"
 
 
+DEFAULT = GeneratorConfig()
+V1 = GeneratorConfig("v1", "v1")
+
+
 def read_generator(root: str | os.PathLike) -> GeneratorConfig | None:
     """The generator of the objects under ``root``: its ``generator.json``, else v1 if it holds
     objects (v1 writes no such file), else None (an empty root)."""
@@ -78,7 +84,7 @@ def read_generator(root: str | os.PathLike) -> GeneratorConfig | None:
         meta = json.loads(path.read_text())
         return GeneratorConfig(meta["shapes"], meta["materials"])
     if next((root / "ShapeNetVox32").glob("*/*/model.binvox"), None) is not None:
-        return GeneratorConfig()
+        return V1
     return None
 
 
@@ -133,7 +139,7 @@ def write_object(
     renderer, out_dir: Path, taxonomy_id: str, index: int, seed: int, config: GeneratorConfig | None = None
 ) -> str:
     """Generate, render, voxelise and atomically write one object; returns its model id."""
-    config = config or GeneratorConfig()
+    config = config or DEFAULT
     mid = model_id(seed, taxonomy_id, index)
     render_dst = out_dir / "ShapeNetRendering" / taxonomy_id / mid
     vox_dst = out_dir / "ShapeNetVox32" / taxonomy_id / mid
@@ -224,26 +230,32 @@ def generate_objects(
     indices: dict[str, Sequence[int]],
     seed: int,
     config: GeneratorConfig | None = None,
+    *,
+    per_category: int | None = None,
+    workers: int = 1,
+    progress: bool = False,
 ) -> Path:
     """Write the objects ``indices[taxonomy_id]`` (as :func:`generate_dataset` would write them: the same
-    bytes) and a ``ShapeNet.json`` listing them all under ``test``; returns ``out_dir``. For a few objects
-    of a large set, e.g. its test split, without generating the set."""
-    from .render import Renderer
-
-    config = config or GeneratorConfig()
+    bytes) and a ``ShapeNet.json`` listing them; returns ``out_dir``. For some objects of a large set, e.g.
+    its test split, without generating the set. ``per_category``: the size of that set, so that each
+    object is listed under its own split in it (the split :func:`generate_dataset` would write); without
+    it, all are listed under ``test``. Resumable like :func:`generate_dataset`."""
+    config = config or DEFAULT
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
     _claim(out, config)
-    renderer = Renderer()
-    try:
-        split = [{"taxonomy_id": t, "taxonomy_name": FAMILIES[t][0], "train": [], "val": [],
-                  "test": sorted(write_object(renderer, out, t, int(i), seed, config) for i in idx)}
-                 for t, idx in indices.items()]
-    finally:
-        renderer.release()
-    if (out / TMP_DIR).exists():
-        shutil.rmtree(out / TMP_DIR)
-    (out / "ShapeNet.json").write_text(json.dumps(split, indent=2) + "\n")
+    todo = [(str(out), t, int(i), seed, config) for t, idx in indices.items() for i in idx]
+    mids = _write_all(out, todo, workers=workers, progress=progress)
+    split = []
+    for t, idx in indices.items():
+        own = {i: mids[(t, int(i))] for i in idx}
+        entry = {"taxonomy_id": t, "taxonomy_name": FAMILIES[t][0], "train": [], "val": [],
+                 "test": sorted(own.values())}
+        if per_category is not None:
+            for part in ("train", "val", "test"):
+                entry[part] = sorted(own[i] for i in split_indices(per_category, seed, t, part) if i in own)
+        split.append(entry)
+    _write_split(out, split)
     return out
 
 
@@ -257,9 +269,54 @@ def _worker_init() -> None:
     _WORKER_RENDERER = Renderer()
 
 
-def _worker_task(task: tuple[str, str, int, int, GeneratorConfig]) -> str:
+def _worker_task(task: tuple[str, str, int, int, GeneratorConfig]) -> tuple[str, int, str]:
     out_dir, tax, index, seed, config = task
-    return write_object(_WORKER_RENDERER, Path(out_dir), tax, index, seed, config)
+    return tax, index, write_object(_WORKER_RENDERER, Path(out_dir), tax, index, seed, config)
+
+
+def _write_all(out: Path, todo: list[tuple[str, str, int, int, GeneratorConfig]], *, workers: int,
+               progress: bool, total: int | None = None) -> dict[tuple[str, int], str]:
+    """Write the objects ``todo`` ((root, category, index, seed, config) each) in ``workers`` processes,
+    each with its own GL context; returns their model ids by (category, index)."""
+    from tqdm import tqdm
+
+    from .render import Renderer
+
+    if int(workers) < 1:
+        raise ValueError(f"workers must be >= 1, found {workers}")
+    if (out / TMP_DIR).exists():
+        shutil.rmtree(out / TMP_DIR)
+    total = len(todo) if total is None else total
+    bar = tqdm(total=total, initial=total - len(todo), unit="obj", desc="procedural ShapeNet",
+               disable=not progress)
+    mids = {}
+    try:
+        if workers == 1 or len(todo) <= 1:
+            renderer = Renderer() if todo else None
+            try:
+                for out_s, t, i, s, c in todo:
+                    mids[(t, i)] = write_object(renderer, Path(out_s), t, i, s, c)
+                    bar.update(1)
+            finally:
+                if renderer is not None:
+                    renderer.release()
+        else:
+            Renderer().release()  # fail here, with a clear error, rather than in every worker
+            with mp.get_context("spawn").Pool(min(workers, len(todo)), initializer=_worker_init) as pool:
+                for t, i, mid in pool.imap_unordered(_worker_task, todo, chunksize=1):
+                    mids[(t, i)] = mid
+                    bar.update(1)
+    finally:
+        bar.close()
+    if (out / TMP_DIR).exists():
+        shutil.rmtree(out / TMP_DIR)
+    return mids
+
+
+def _write_split(out: Path, split: list[dict]) -> None:
+    tmp_split = out / ".ShapeNet.json.tmp"
+    tmp_split.write_text(json.dumps(split, indent=2) + "\n")
+    os.replace(tmp_split, out / "ShapeNet.json")
 
 
 def generate_dataset(
@@ -275,26 +332,21 @@ def generate_dataset(
     ``out_dir`` with ``workers`` processes (each with its own GL context); returns ``out_dir``.
 
     Objects already complete in ``out_dir`` (from an interrupted run with the same arguments) are
-    skipped. ``config`` picks the generator (default v1/v1); a root drawn by another generator is
-    refused. Raises ``volt3d.data.procedural.render.RenderBackendError`` where no OpenGL backend is
-    available, ValueError for bad arguments.
+    skipped. ``config`` picks the generator (default :data:`DEFAULT`, v2/v2; ``V1`` writes the bytes
+    of the large set); a root drawn by another generator is refused. Raises
+    ``volt3d.data.procedural.render.RenderBackendError`` where no OpenGL backend is available,
+    ValueError for bad arguments.
     """
-    from tqdm import tqdm
-
-    from .render import Renderer
-
     if int(per_category) < 1:
         raise ValueError(f"per_category must be >= 1, found {per_category}")
     if int(workers) < 1:
         raise ValueError(f"workers must be >= 1, found {workers}")
     taxa = [resolve_category(c) for c in (categories or list(FAMILIES))]
     taxa = [t for t in FAMILIES if t in set(taxa)]
-    config = config or GeneratorConfig()
+    config = config or DEFAULT
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
     _claim(out, config)
-    if (out / TMP_DIR).exists():
-        shutil.rmtree(out / TMP_DIR)
     ids = {t: [model_id(seed, t, i) for i in range(per_category)] for t in taxa}
     todo = [
         (str(out), t, i, seed, config)
@@ -302,31 +354,7 @@ def generate_dataset(
         for i in range(per_category)
         if not (out / "ShapeNetVox32" / t / ids[t][i] / "model.binvox").is_file()
     ]
-    total = len(taxa) * per_category
-    bar = tqdm(
-        total=total, initial=total - len(todo), unit="obj", desc="procedural ShapeNet", disable=not progress
-    )
-    try:
-        if workers == 1 or len(todo) <= 1:
-            renderer = Renderer() if todo else None
-            try:
-                for out_s, t, i, s, c in todo:
-                    write_object(renderer, Path(out_s), t, i, s, c)
-                    bar.update(1)
-            finally:
-                if renderer is not None:
-                    renderer.release()
-        else:
-            Renderer().release()  # fail here, with a clear error, rather than in every worker
-            with mp.get_context("spawn").Pool(min(workers, len(todo)), initializer=_worker_init) as pool:
-                for _ in pool.imap_unordered(_worker_task, todo, chunksize=1):
-                    bar.update(1)
-    finally:
-        bar.close()
-    split = [{"taxonomy_id": t, "taxonomy_name": FAMILIES[t][0], **split_ids(ids[t], seed, t)} for t in taxa]
-    tmp_split = out / ".ShapeNet.json.tmp"
-    tmp_split.write_text(json.dumps(split, indent=2) + "\n")
-    os.replace(tmp_split, out / "ShapeNet.json")
-    if (out / TMP_DIR).exists():
-        shutil.rmtree(out / TMP_DIR)
+    _write_all(out, todo, workers=workers, progress=progress, total=len(taxa) * per_category)
+    _write_split(out, [{"taxonomy_id": t, "taxonomy_name": FAMILIES[t][0], **split_ids(ids[t], seed, t)}
+                       for t in taxa])
     return out
