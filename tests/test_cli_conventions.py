@@ -169,9 +169,10 @@ def test_config_keys_lists_every_key_with_type_default_and_meaning(capsys):
     assert re.search(r"^model_overrides\.enc_layers\s+int\s+4\s+L of the 2D-view encoder", out, re.M)
     assert main(["config", "keys", "--preset", "paper", "--markdown"]) == 0
     assert "| `batch_size` | `int` | `64` |" in capsys.readouterr().out
-    for name in list_models():  # every registered model has its keys
+    for name in list_models():  # every registered model has its keys, and every key says what it means
         assert model_config(name, "small") is not None
         assert any(k.startswith("model_overrides.") for k, *_ in config_keys("small", name))
+        assert [k for k, _t, _v, meaning in config_keys("small", name) if not meaning.strip()] == [], name
 
 
 @pytest.mark.parametrize("device, local_rank, gpus, want", [

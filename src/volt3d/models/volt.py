@@ -36,19 +36,19 @@ class VoltConfig:
     input_size: int = 224  # S: images are S×S
     backbone: str = "vgg16"  # small_cnn | vgg16 | vgg16_bn | pix2vox_a (VolT+)
     backbone_weights: str | None = None  # local torchvision state-dict file for the VGG trunk
-    freeze_backbone: bool = False
+    freeze_backbone: bool = False  # keep the trunk's weights fixed (no gradient), e.g. pretrained VGG
     small_channels: tuple[int, ...] = (32, 64, 128, 256)  # widths of the small CNN's stages
     small_stem: int = 2  # stride of the small CNN's first stage (> 2: a patchify stem)
     pix2vox_preset: str = "paper"  # size of VolT+'s Pix2Vox-A 2D-CNN + 3D-DCNN: paper | small
     embed_pool: int = 1  # p: trunk features average-pooled to p×p before the projection to d
     volume_pool: int = 8  # VolT+: Pix2Vox feature volume average-pooled to p³ before the projection
-    d: int = 256
+    d: int = 256  # model width: view embeddings x^m, volume queries and every block's output
     heads: int = 8  # H, d_k = d / H
-    d_ff: int = 2048
+    d_ff: int = 2048  # hidden width of each block's feed-forward network
     enc_layers: int = 6  # L of the 2D-view encoder
     dec_layers: int = 4  # L of the 3D-volume decoder
     num_queries: int = 64  # N = g³ sub-volumes of (32/g)³ voxels
-    dropout: float = 0.1
+    dropout: float = 0.1  # dropout in attention and feed-forward sublayers (0 in the small preset)
     diview: bool = False  # MH-DEAtt with DiView (EVolT) instead of plain view attention (VolT)
     occupancy_prior: float = 0.05  # initial sigmoid of every logit (head bias)
     norm_first: bool = False  # pre-norm blocks: a departure from Eqs. 2-5 / 10-15, off in both presets

@@ -29,13 +29,13 @@ from volt3d.models.registry import register_model
 class AttSetsConfig:
     """Hyper-parameters of Base_r2n2-AttSets; defaults follow the paper (3D-R2N2's encoder-decoder)."""
 
-    input_size: int = 127
-    conv_channels: tuple[int, ...] = (96, 128, 256, 256, 256, 256)
-    fc_features: int = 1024
-    hidden_channels: int = 128
-    grid: int = 4
-    decoder_channels: tuple[int, int, int, int] = (128, 128, 64, 32)
-    leaky_slope: float = 0.01
+    input_size: int = 127  # S: images are S×S
+    conv_channels: tuple[int, ...] = (96, 128, 256, 256, 256, 256)  # widths of the 2-D encoder's stages
+    fc_features: int = 1024  # length of each view's feature vector, pooled by attention over views
+    hidden_channels: int = 128  # channels of the grid the pooled vector is reshaped into
+    grid: int = 4  # side of that grid (grid³ cells)
+    decoder_channels: tuple[int, int, int, int] = (128, 128, 64, 32)  # widths of the 3-D decoder's stages
+    leaky_slope: float = 0.01  # negative slope of the LeakyReLUs
 
 
 class AttSetsAggregation(nn.Module):

@@ -45,24 +45,24 @@ from volt3d.models.registry import register_model
 class Pix2VoxConfig:
     """Hyper-parameters of Pix2Vox(-F/-A/++/F/++/A); defaults are Pix2Vox-A as in the paper."""
 
-    input_size: int = 224
+    input_size: int = 224  # S: images are S×S
     backbone: str = "vgg16_bn"  # vgg16_bn | resnet18 | resnet50 | small
     backbone_cut: str = "conv4_1"  # VGG layer name, or layer1..layer4 for ResNets
     small_channels: tuple[int, ...] = (16, 32, 64)  # SmallCNN stage widths (backbone="small")
     backbone_weights: str | None = None  # local torchvision .pth/.safetensors file
     freeze_backbone: bool | None = None  # None: frozen iff weights are given (as in the original)
-    head_channels: tuple[int, ...] = (512, 512, 256)
-    head_kernels: tuple[int, ...] = (3, 3, 1)
+    head_channels: tuple[int, ...] = (512, 512, 256)  # widths of the encoder's convs after the trunk
+    head_kernels: tuple[int, ...] = (3, 3, 1)  # kernel size of each of those convs
     head_pools: tuple[int, ...] = (1, 3, 1)  # max-pool size after each head conv, 1 = none
     head_same_padding: bool = False  # Pix2Vox: valid convolutions; Pix2Vox++: same padding
     head_activation: str = "elu"  # elu (Pix2Vox) | relu (Pix2Vox++)
-    decoder_channels: tuple[int, ...] = (512, 128, 32, 8)
-    fusion_channels: tuple[int, ...] = (16, 8, 4, 2)
+    decoder_channels: tuple[int, ...] = (512, 128, 32, 8)  # widths of the 3-D decoder's transposed convs
+    fusion_channels: tuple[int, ...] = (16, 8, 4, 2)  # widths of the context-aware fusion's score convs
     fusion_multiscale: bool = False  # Pix2Vox++: score from the concatenation of all fusion layers
-    use_refiner: bool = True
-    refiner_channels: tuple[int, int, int] = (32, 64, 128)
-    refiner_hidden: int = 2048
-    leaky_slope: float = 0.2
+    use_refiner: bool = True  # the 3-D U-Net refiner after the fusion (the -A variants have it)
+    refiner_channels: tuple[int, int, int] = (32, 64, 128)  # widths of the refiner's three levels
+    refiner_hidden: int = 2048  # width of the refiner's bottleneck fully connected layers
+    leaky_slope: float = 0.2  # negative slope of the LeakyReLUs
 
 
 def _output_shape(net: nn.Module, input_size: int) -> torch.Size | None:

@@ -30,14 +30,14 @@ ENCODER_SHORTCUTS = ("none", "proj", "proj", "none", "proj", "identity")
 class R2N2Config:
     """Hyper-parameters of 3D-R2N2 (Res3D-GRU-3); defaults are the paper's."""
 
-    input_size: int = 127
-    conv_channels: tuple[int, ...] = (96, 128, 256, 256, 256, 256)
-    fc_features: int = 1024
-    hidden_channels: int = 128
-    grid: int = 4
-    gru_kernel: int = 3
-    decoder_channels: tuple[int, int, int, int] = (128, 128, 64, 32)
-    leaky_slope: float = 0.01
+    input_size: int = 127  # S: images are S×S
+    conv_channels: tuple[int, ...] = (96, 128, 256, 256, 256, 256)  # widths of the 2-D encoder's stages
+    fc_features: int = 1024  # length of each view's feature vector
+    hidden_channels: int = 128  # channels of the 3-D convolutional GRU's hidden grid
+    grid: int = 4  # side of that hidden grid (grid³ cells)
+    gru_kernel: int = 3  # kernel size of the 3-D GRU's convolutions
+    decoder_channels: tuple[int, int, int, int] = (128, 128, 64, 32)  # widths of the 3-D decoder's stages
+    leaky_slope: float = 0.01  # negative slope of the LeakyReLUs
 
 
 class EncoderBlock(nn.Module):
