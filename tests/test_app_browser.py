@@ -126,6 +126,7 @@ def test_app_in_browser(checkpoint, uploads, sample_root, tmp_path, monkeypatch)
     if not (CHROMIUM.exists() and CHROMEDRIVER.exists()):
         pytest.skip(f"needs {CHROMIUM} and {CHROMEDRIVER} (Debian packages chromium, chromium-driver)")
     from selenium import webdriver
+    from selenium.common.exceptions import TimeoutException
     from selenium.webdriver.common.by import By
     from selenium.webdriver.common.keys import Keys
     from selenium.webdriver.support import expected_conditions as ec
@@ -167,16 +168,25 @@ def test_app_in_browser(checkpoint, uploads, sample_root, tmp_path, monkeypatch)
         assert len(driver.find_elements(By.CSS_SELECTOR, "#volt3d-seen img")) >= 4
         status = driver.find_element(By.ID, "volt3d-status").text
         assert "mask estimated from the background" in status and "alpha channel" in status
-        time.sleep(3)  # let the 3D viewer finish loading and drawing the mesh
         canvas = driver.find_element(By.CSS_SELECTOR, "#volt3d-viewer canvas")
         assert canvas.size["width"] > 200 and canvas.size["height"] > 200
         shot = REPO / "artifacts" / "app-screenshot.png"
         shot.parent.mkdir(exist_ok=True)
-        driver.save_screenshot(str(shot))
-        view = np.asarray(Image.open(shot).convert("RGB"))
-        x0, y0 = canvas.location["x"], canvas.location["y"]
-        drawn = view[y0 + 10 : y0 + canvas.size["height"] - 10, x0 + 10 : x0 + canvas.size["width"] - 10]
-        assert drawn.std() > 10, "the 3D viewer drew nothing but its background"
+
+        def drawn_spread(d) -> float:
+            """Grey-level spread inside the viewer's canvas on a fresh screenshot (0: background only)."""
+            d.save_screenshot(str(shot))
+            view = np.asarray(Image.open(shot).convert("RGB"))
+            x0, y0 = canvas.location["x"], canvas.location["y"]
+            return float(view[y0 + 10 : y0 + canvas.size["height"] - 10,
+                              x0 + 10 : x0 + canvas.size["width"] - 10].std())
+
+        # The viewer loads the mesh and draws it in software GL: on a loaded machine that takes a while,
+        # so poll for the drawing (a fixed 3 s sleep failed once at load 8) instead of sleeping.
+        try:
+            WebDriverWait(driver, 60, poll_frequency=1).until(lambda d: drawn_spread(d) > 10)
+        except TimeoutException:
+            pytest.fail(f"the 3D viewer drew nothing but its background (spread {drawn_spread(driver):.1f})")
         if os.environ.get("VOLT3D_APP_SCREENSHOT"):  # refresh the README's picture on request only
             shutil.copy(shot, os.environ["VOLT3D_APP_SCREENSHOT"])
 

@@ -29,7 +29,7 @@ def test_floors_are_the_releases_that_added_what_the_code_uses():
     floors = _floors()
     assert floors["pillow"] >= (10, 1)  # Image.has_transparency_data
     assert floors["trimesh"] >= (4, 4, 9)  # Scene.to_geometry
-    assert floors["gradio"] >= (5, 28)  # Blocks.launch(mcp_server=...)
+    assert floors["gradio"] >= (6, 4)  # Blocks.launch(mcp_server=...) (5.28); Model3D draws the mesh (6.4)
     assert floors["torch"] <= (2, 13)  # the pinned build (Makefile TORCH) must satisfy the range
 
 

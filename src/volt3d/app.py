@@ -356,8 +356,9 @@ def build_app(checkpoint: str | os.PathLike, *, workdir: Path, data_root: str | 
 
 def launch_kwargs(host: str, port: int, limits: AppLimits) -> dict[str, Any]:
     """What ``Blocks.launch`` gets: local only, no share link, no server-side rendering, no MCP server, no
-    PWA, no monitoring endpoint. ``mcp_server`` is the newest of these keywords (Gradio 5.28), hence the
-    ``gradio>=5.28`` of the ``app`` extra (``tests/test_min_versions.py`` checks the installed Gradio)."""
+    PWA, no monitoring endpoint. ``mcp_server`` is the newest of these keywords (Gradio 5.28); the ``app``
+    extra asks ``gradio>=6.4``, the first release whose viewer draws the mesh in ``tests/test_app_browser.py``
+    (``tests/test_min_versions.py`` checks the installed Gradio)."""
     return dict(server_name=host, server_port=port, share=False, inbrowser=False,
                 max_file_size=limits.max_bytes, ssr_mode=False, mcp_server=False, pwa=False,
                 enable_monitoring=False, show_error=True)
