@@ -321,6 +321,8 @@ def cmd_ship(args) -> int:
 
 
 def write_card(meta: dict, record: dict, path: Path, weights: Path) -> None:
+    from ship import card_header
+
     pre, ev, pri = meta["pretrained"], record["evaluations"], record["priors"]
     old = pre["started_from"]
     ft, v1, real = ev["v2 test, fine-tuned"]["views"], ev.get("v1 test, fine-tuned"), ev["real, fine-tuned"]
@@ -342,20 +344,7 @@ def write_card(meta: dict, record: dict, path: Path, weights: Path) -> None:
         table.append(row("v1 test objects (the large set)", v1, pri.get("v1 test")))
     table.append(row("the seven real ShapeNet objects", real, pri["real (v2 training objects)"]))
     text = [
-        f"# The shipped model: `{pre['name']}`",
-        "",
-        f'`volt3d.load("{pre["name"]}")`, or `--checkpoint {pre["name"]}` for `evaluate`, `analyze`,',
-        "`reconstruct` and `app`; `volt3d reconstruct` and `volt3d app` use it when no `--checkpoint`",
-        "is given.",
-        f"File: `src/volt3d/pretrained/{weights.name}` ({weights.stat().st_size / 2**20:.1f} MiB, fp32",
-        "safetensors) and its `.json` meta (the training config, the val threshold, the figures below).",
-        "",
-        "## What it is",
-        "",
-        "EVolT at the small preset: the paper's architecture at reduced size (128² input, small CNN with a",
-        "patchify stem, d = 128, 4 encoder blocks with MH-DEAtt/DiView, 2 decoder blocks, N = 64 queries of",
-        "8³; 1.97M parameters; `docs/models.md`).",
-        "",
+        *card_header(pre["name"], weights),
         "## Data and training",
         "",
         f"Two stages. **1.** {old.get('step', 0):,} steps on the large procedural set of generator v1 "

@@ -23,20 +23,12 @@ from common import DEFAULT_DATA, ROOT, load_record  # noqa: E402
 DATA_COMMAND = "volt3d data generate --out DATA --per-category 2858 --seed 0 --workers 2 --generator v1"
 
 
-def write_card(meta: dict, record: dict, path: Path, weights: Path) -> None:
-    """docs/pretrained.md: where the model comes from and what it scores, from the long run's record."""
-    from common import md_table
-
-    pre = meta["pretrained"]
-    ev, pri = record["evaluations"], record["priors"]
-    sub, full = ev["subset"]["per_view"], ev.get("full", {}).get("per_view", {})
-    names = {c: d["name"] for c, d in sub["24"]["per_category"].items()}
-    rec = ", ".join(f"{k}={v}" for k, v in pre["recipe"].items() if k != "model")
-    views = sorted(sub, key=int)
-    text = [
-        f"# The shipped model: `{pre['name']}`",
+def card_header(name: str, weights: Path) -> list[str]:
+    """The first lines of the model card: how to load the model, its file, what it is."""
+    return [
+        f"# The shipped model: `{name}`",
         "",
-        f'`volt3d.load("{pre["name"]}")`, or `--checkpoint {pre["name"]}` for `evaluate`, `analyze`,',
+        f'`volt3d.load("{name}")`, or `--checkpoint {name}` for `evaluate`, `analyze`,',
         "`reconstruct` and `app`; `volt3d reconstruct` and `volt3d app` use it when no `--checkpoint`",
         "is given.",
         f"File: `src/volt3d/pretrained/{weights.name}` ({weights.stat().st_size / 2**20:.1f} MiB, fp32",
@@ -48,6 +40,21 @@ def write_card(meta: dict, record: dict, path: Path, weights: Path) -> None:
         "patchify stem, d = 128, 4 encoder blocks with MH-DEAtt/DiView, 2 decoder blocks, N = 64 queries of",
         "8³; 1.97M parameters; `docs/models.md`).",
         "",
+    ]
+
+
+def write_card(meta: dict, record: dict, path: Path, weights: Path) -> None:
+    """docs/pretrained.md: where the model comes from and what it scores, from the long run's record."""
+    from common import md_table
+
+    pre = meta["pretrained"]
+    ev, pri = record["evaluations"], record["priors"]
+    sub, full = ev["subset"]["per_view"], ev.get("full", {}).get("per_view", {})
+    names = {c: d["name"] for c, d in sub["24"]["per_category"].items()}
+    rec = ", ".join(f"{k}={v}" for k, v in pre["recipe"].items() if k != "model")
+    views = sorted(sub, key=int)
+    text = [
+        *card_header(pre["name"], weights),
         "## Data",
         "",
         f"The large procedural set, `{pre['data']['command']}`: 37,154 objects,",
