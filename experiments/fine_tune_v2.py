@@ -196,12 +196,24 @@ def cmd_report(args) -> int:
     record["curve"] = val_curve(run)
     record["objects_per_s"] = train_speed(run)
     save_record(run / "fine_tune.json", record)
+    real_figure(record["init_from"], best, args.real, args.figure)
     args.record.parent.mkdir(parents=True, exist_ok=True)
     save_record(
         args.record, {k: v for k, v in record.items() if k != "sessions"} | {"sessions": record["sessions"]}
     )
     write_doc(record, args.doc)
     return 0
+
+
+def real_figure(start: str, best: Path, real: Path, path: Path) -> None:
+    """The seven real objects: first view, ground truth, the start model's and the retrained model's
+    reconstructions from 1 and 24 views (each at its own val threshold)."""
+    from volt3d.checkpoint import load_model
+    from volt3d.paper.results import plot_reconstructions
+
+    models = [(label, *load_model(ckpt)) for label, ckpt in (("v1 model", start), ("v2 fine-tuned", best))]
+    path.parent.mkdir(parents=True, exist_ok=True)
+    plot_reconstructions(models, real, path, views=(1, 24))
 
 
 def write_doc(record: dict, doc: Path) -> None:
@@ -263,6 +275,12 @@ def write_doc(record: dict, doc: Path) -> None:
                 if n.startswith("real")
             ],
         ),
+        "",
+        "![real objects: view, ground truth, the v1 model and the v2 fine-tuned model at 1 and 24 views]"
+        "(img/real-objects.png)",
+        "",
+        "*The seven real objects: the first view, the ground truth, then the model it started from and the "
+        "retrained model, from 1 and 24 views.*",
         "",
         "Learning curve (val IoU at 8 views, v2 val objects):",
         "",
@@ -456,6 +474,7 @@ def main() -> int:
     p.add_argument("--workers", type=int, default=2)
     p.add_argument("--real", type=Path, default=REAL)
     p.add_argument("--doc", type=Path, default=ROOT / "docs" / "fine-tune-v2.md")
+    p.add_argument("--figure", type=Path, default=ROOT / "docs" / "img" / "real-objects.png")
     p.add_argument("--name", default="evolt-small", help="ship: the shipped model's name")
     p.add_argument("--card", type=Path, default=ROOT / "docs" / "pretrained.md", help="ship: the model card")
     p.add_argument("--record", type=Path, default=ROOT / "results" / "issue12" / "fine_tune_v2.json")

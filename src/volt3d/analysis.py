@@ -287,7 +287,8 @@ def plot_qualitative(rows: list[dict], path: Path, views: Sequence[int]) -> None
     axes = fig.subplots(len(rows), cols, squeeze=False)
     for r, row in enumerate(rows):
         panels = [("input view", row["input"]), ("ground truth", render_voxels(row["gt"]))]
-        panels += [(f"{lab}\n{v} views", render_voxels(row["pred"][lab][v])) for lab in labels for v in views]
+        panels += [(f"{lab}\n{v} view{'s' * (v != 1)}", render_voxels(row["pred"][lab][v]))
+               for lab in labels for v in views]
         for c, (title, im) in enumerate(panels):
             ax = axes[r, c]
             ax.imshow(im)
