@@ -310,7 +310,8 @@ def cmd_ship(args) -> int:
         data_root="DATA",
         split_file=None,
         out_dir=f"runs/fine-tune-v2/{args.name}",
-        init_from=start.get("name"),
+        # the name now means this model: say which one it was (its weights are in the git history)
+        init_from=f"{start.get('name')} as shipped before, generator v1, step {start.get('step')}",
     )
     n, seed = LARGE
     meta["pretrained"] = {
