@@ -20,11 +20,11 @@ from volt3d.data.procedural.shapes import FAMILIES
 # The set whose split the model was trained on (its meta; docs/pretrained.md): objects, seed, generator.
 LARGE_PER_CATEGORY, LARGE_SEED, GENERATOR = shipped_data("evolt-small")
 PER_CATEGORY = 2  # test objects generated here, per category: 26 in all
-# Mean IoU of these 26 objects measured when the weights were shipped (2026-12-15): 0.7576 at 24 views,
-# 0.6762 at 1 view; the floors leave a margin for other CPUs' bf16 rounding and Mesa versions. The
-# category mean shape scores 0.42 on the test split (docs/pretrained.md).
+# Mean IoU of these 26 objects (generator v2) measured when the weights were shipped (2026-12-16): 0.7690
+# at 24 views, 0.6421 at 1 view; the floors leave a margin for other CPUs' bf16 rounding and Mesa versions.
+# The category mean shape scores 0.40 on the v2 test objects (docs/pretrained.md).
 IOU_FLOOR_24 = 0.70
-IOU_FLOOR_1 = 0.60
+IOU_FLOOR_1 = 0.58
 
 
 @pytest.fixture(scope="module")
