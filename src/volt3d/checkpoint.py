@@ -558,14 +558,15 @@ def init_weights(model: nn.Module, path: str | Path) -> dict[str, Any]:
     afresh. The checkpoint must be of the same model (name, preset and overrides, so every key and shape
     fits); otherwise the error names it and both models. Returns the checkpoint's meta."""
     source, meta = load_model(path)
-    missing, unexpected, shapes = _mismatch(model.state_dict(), source.state_dict())
+    state = source.state_dict()
+    missing, unexpected, shapes = _mismatch(model.state_dict(), state)
     if missing or unexpected or shapes:
         raise ValueError(f"init_from {path}: its model {_describe(meta['model'])} does not fit this run's "
                          f"model: {len(missing)} missing keys {missing[:3]}, {len(unexpected)} unexpected "
                          f"keys {unexpected[:3]}, {len(shapes)} shape mismatches {shapes[:3]}")
     with torch.no_grad():
         for name, tensor in model.state_dict().items():
-            tensor.copy_(source.state_dict()[name])
+            tensor.copy_(state[name])
     return meta
 
 
