@@ -66,6 +66,18 @@ def fault(request, tmp_path_factory):
         request.config.stash.setdefault(_RECORDS, []).append({"failed": request.node.nodeid})
 
 
+@pytest.fixture(scope="module")
+def tiny_yaml(tmp_path_factory) -> Path:
+    """A training config file holding ``reliability.TINY_RUN``: what the reliability suite passes as
+    ``--config``."""
+    import yaml
+    from reliability import TINY_RUN
+
+    path = tmp_path_factory.mktemp("cfg") / "tiny.yaml"
+    path.write_text(yaml.safe_dump(TINY_RUN))
+    return path
+
+
 def pytest_sessionfinish(session, exitstatus):
     path = session.config.getoption("--reliability-table", None)
     records = session.config.stash.get(_RECORDS, [])

@@ -158,6 +158,13 @@ def one_error_line(err: str, command: str = "train") -> str:
     return line
 
 
+def flip_bit(path: Path, mask: int, at: int | None = None) -> None:
+    """XOR byte ``at`` (default: the middle byte) of the file with ``mask``: one damaged bit or a few."""
+    data = bytearray(path.read_bytes())
+    data[len(data) // 2 if at is None else at] ^= mask
+    path.write_bytes(bytes(data))
+
+
 def files(directory: Path) -> dict[str, bytes]:
     return {str(p.relative_to(directory)): p.read_bytes()
             for p in sorted(directory.rglob("*")) if p.is_file()}

@@ -11,6 +11,7 @@ import shutil
 import pytest
 import torch
 from reliability import TINY_MODEL as TINY
+from reliability import flip_bit
 
 import volt3d
 from volt3d import checkpoint as ck
@@ -32,9 +33,7 @@ def saved(model, tmp_path):
 
 
 def _flip(path, at=None):
-    data = bytearray(path.read_bytes())
-    data[len(data) // 2 if at is None else at] ^= 0x10
-    path.write_bytes(bytes(data))
+    flip_bit(path, 0x10, at)
 
 
 def test_a_flipped_bit_in_the_weights_is_named(saved, model, fault):

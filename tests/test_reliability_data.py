@@ -10,8 +10,7 @@ from pathlib import Path
 
 import pytest
 import torch
-import yaml
-from reliability import TINY_RUN, cli, one_error_line
+from reliability import cli, one_error_line
 from test_engine import TINY, toy_root
 
 from volt3d.checkpoint import save_checkpoint
@@ -23,13 +22,6 @@ pytestmark = pytest.mark.usefixtures("one_thread")
 @pytest.fixture(scope="module")
 def clean(tmp_path_factory) -> Path:
     return toy_root(tmp_path_factory.mktemp("toy"), {"train": 6, "val": 2, "test": 2}, views=3)
-
-
-@pytest.fixture(scope="module")
-def tiny_yaml(tmp_path_factory) -> Path:
-    path = tmp_path_factory.mktemp("cfg") / "tiny.yaml"
-    path.write_text(yaml.safe_dump(TINY_RUN))
-    return path
 
 
 def _objects(root: Path, split: str) -> list[tuple[str, str]]:

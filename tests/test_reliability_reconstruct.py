@@ -14,7 +14,7 @@ import numpy as np
 import pytest
 import torch
 from PIL import Image
-from reliability import cli, one_error_line, tiny_checkpoint
+from reliability import cli, flip_bit, one_error_line, tiny_checkpoint
 
 pytestmark = pytest.mark.usefixtures("one_thread")
 
@@ -92,9 +92,7 @@ def test_bad_input_is_one_line_naming_it(name, ckpt, views, tmp_path, capsys, fa
 
 
 def _flip(path: Path) -> None:
-    data = bytearray(path.read_bytes())
-    data[len(data) // 2] ^= 0x04
-    path.write_bytes(bytes(data))
+    flip_bit(path, 0x04)
 
 
 def _model_is_text(path: Path) -> None:

@@ -16,7 +16,6 @@ from pathlib import Path
 
 import pytest
 import torch
-import yaml
 
 from volt3d import engine
 from volt3d.cli import main
@@ -24,7 +23,7 @@ from volt3d.config import load_train_config
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "benchmarks"))
 from bench_kill_resume import kill_resume  # noqa: E402
-from reliability import TINY_RUN, cli, files, one_error_line  # noqa: E402
+from reliability import cli, files, flip_bit, one_error_line  # noqa: E402
 from test_engine import TINY, config, toy_root, weights  # noqa: E402
 
 pytestmark = pytest.mark.usefixtures("one_thread")
@@ -32,13 +31,6 @@ pytestmark = pytest.mark.usefixtures("one_thread")
 @pytest.fixture(scope="module")
 def data(tmp_path_factory) -> Path:
     return toy_root(tmp_path_factory.mktemp("toy"), {"train": 4, "val": 2, "test": 2}, views=3)
-
-
-@pytest.fixture(scope="module")
-def tiny_yaml(tmp_path_factory) -> Path:
-    path = tmp_path_factory.mktemp("cfg") / "tiny.yaml"
-    path.write_text(yaml.safe_dump(TINY_RUN))
-    return path
 
 
 @pytest.fixture(scope="module")
@@ -133,9 +125,7 @@ def test_out_that_is_a_file_is_named(data, tiny_yaml, tmp_path, capsys, fault):
 # ---- damaged run files on --resume -------------------------------------------------------------------------
 
 def _flip_bit(path: Path) -> None:
-    data = bytearray(path.read_bytes())
-    data[len(data) // 2] ^= 0x01
-    path.write_bytes(bytes(data))
+    flip_bit(path, 0x01)
 
 
 def _not_json(path: Path) -> None:
