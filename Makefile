@@ -42,7 +42,8 @@ test-min:
 demo: setup
 	$(PY) -m volt3d.cli demo --out $(DEMO_DIR) $(DEMO_ARGS)
 
-# The paper reproduction on the procedural benchmark (resumable; finished runs are skipped).
+# The paper reproduction on the procedural benchmark (resumable over sessions: finished runs are skipped,
+# an interrupted one resumes; about 6 h on two cores, docs/paper-results.md).
 paper: setup
 	$(PY) -m volt3d.cli paper --out runs/paper --results results/paper
 

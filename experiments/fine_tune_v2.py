@@ -54,19 +54,11 @@ VAL_PER_CATEGORY = 30
 
 
 def cmd_data(args) -> int:
-    from volt3d.data.procedural.generate import DEFAULT, generate_objects, model_id, split_indices
-    from volt3d.data.procedural.shapes import FAMILIES
+    from volt3d.data.procedural.generate import DEFAULT, first_indices, generate_objects
 
     n, seed = LARGE
     counts = {"train": args.train_per_category, "val": VAL_PER_CATEGORY, "test": args.test_per_category}
-    indices = {
-        t: sorted(
-            i
-            for part, k in counts.items()
-            for i in sorted(split_indices(n, seed, t, part), key=lambda i, t=t: model_id(seed, t, i))[:k]
-        )
-        for t in FAMILIES
-    }
+    indices = first_indices(n, seed, counts)
     print(
         f"[{time.strftime('%H:%M:%S')}] {sum(map(len, indices.values()))} v2 objects -> {args.data}",
         flush=True,

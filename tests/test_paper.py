@@ -181,14 +181,15 @@ def test_priors_scored_on_another_root(tmp_path):
 
 
 def test_budget_sets_the_same_steps_for_every_run_within_the_budget(tmp_path):
-    small, big = paper.paper_plan(budget_minutes=60), paper.paper_plan(budget_minutes=120)
+    small, big = paper.paper_plan(budget_minutes=60), paper.paper_plan(budget_minutes=360)
     assert small.steps < big.steps and big.steps % 50 == 0 and paper.PaperPlan().steps == big.steps
-    assert sum(paper.estimate(big).values()) <= 120 * 60
+    assert sum(paper.estimate(big).values()) <= 360 * 60
     over = paper.estimate(big, steps=big.steps + 50)
-    assert sum(over.values()) > 120 * 60  # the most steps that fit
+    assert sum(over.values()) > 360 * 60  # the most steps that fit
     cfgs = [paper.run_config(big, r) for r in paper.plan_runs(big)]
     assert {c.max_steps for c in cfgs} == {big.steps} and {c.lr for c in cfgs} == {paper.TRAIN["lr"]}
-    assert {tuple(c.n_views_range) for c in cfgs} == {(1, 8)} and {c.seed for c in cfgs} == {0, 1}
+    assert {tuple(c.n_views_range) for c in cfgs} == {(1, 24)} and {c.seed for c in cfgs} == {0, 1}
+    assert {c.split_file for c in cfgs} == {str(big.split_file)}  # 20 scored test objects per category
 
 
 def test_reference_numbers_are_the_papers():

@@ -7,25 +7,29 @@ import argparse
 import shlex
 
 DESCRIPTION = """\
-Reproduce the paper on the procedural benchmark, resumably: generate procedural-13 (13 categories,
---per-category objects each, 70/10/20, seed 0; its sha256 is recorded); train VolT, VolT+, EVolT,
+Reproduce the paper on the procedural benchmark, resumably: read (or first generate) the procedural
+data at --data (generator v2; per category the first 1,000 training, 30 val and 100 test objects of the
+set of --per-category objects, seed 0; its sha256 is recorded); train VolT, VolT+, EVolT,
 Pix2Vox-A, Pix2Vox++/A, 3D-R2N2 and AttSets (small presets) for the same number of steps with the same
-recipe; evaluate each at 1,2,3,4,5,8,12,16,20,24 views (threshold chosen on val; IoU, F-Score@1%);
+recipe; evaluate each on 20 test objects per category at 1,2,3,4,5,8,12,16,20,24 views (threshold
+chosen on val; IoU, F-Score@1%);
 the depth ablation (VolT and EVolT with 2, 4, 6, 8 encoder blocks), one EVolT repeat with seed 1
-(run-to-run noise), every model on the real R2N2 sample (sim-to-real), the divergence analysis VolT vs
+(run-to-run noise), every model on the real ShapeNet objects (sim-to-real), the divergence analysis VolT vs
 EVolT, the qualitative figure. Writes Tables 1-3, the figures, paper.json and the verdict on claims
 C1-C5 into --results, and --doc. A finished run is skipped, an interrupted one resumes: rerun the
 same command after a stop."""
 
 EPILOG = """\
 runs (for --only): volt volt_plus evolt pix2vox_a pix2vox_pp_a r2n2 attsets volt-L2 volt-L6 volt-L8
-evolt-L2 evolt-L6 evolt-L8 evolt-seed1 (the L4 ablation runs are the main VolT and EVolT runs).
+evolt-L2 evolt-L6 evolt-L8 evolt-seed1 (the L4 ablation runs are the main VolT and EVolT runs);
+--only executes them in the order given.
 
 The budget sets the steps per run from the cost table in volt3d.paper (measured on a 2-core Xeon), so
 one budget gives the same runs on any machine; each run also stops at 1.5x its planned time, which
 the results then report. Examples:
   volt3d paper --out runs/paper --results results/paper            # what `make paper` runs
-  volt3d paper --budget-minutes 60 --per-category 40 --out runs/paper60 --results results/paper60
+  volt3d paper --budget-minutes 60 --out runs/paper60 --results results/paper60 --doc ''
+  volt3d paper --steps 3000 --out runs/paper3k --results results/paper3k --doc ''
   volt3d paper --quick --out /tmp/p --results /tmp/p/results --doc /tmp/p/paper-results.md
 """
 
@@ -34,7 +38,8 @@ def _command(args: argparse.Namespace) -> str:
     """The command line that reproduces ``args`` (recorded in the results)."""
     parts = ["volt3d", "paper"]
     keys = ("out", "results", "doc", "steps", "real_data") + (() if args.quick else
-                                                               ("budget_minutes", "per_category", "workers"))
+                                                               ("data", "budget_minutes", "per_category",
+                                                                "workers"))
     for key in keys:
         value = getattr(args, key)
         if value is not None:
@@ -52,7 +57,7 @@ def cmd_paper(args: argparse.Namespace) -> int:
         plan = quick_plan(**fields, **({"steps": args.steps} if args.steps else {}))
     else:
         plan = paper_plan(budget_minutes=args.budget_minutes, per_category=args.per_category,
-                          steps=args.steps, workers=args.workers, **fields)
+                          steps=args.steps, workers=args.workers, data_root=args.data, **fields)
     if args.measure_costs:
         import torch
 
@@ -79,6 +84,8 @@ def cmd_paper(args: argparse.Namespace) -> int:
 
 def register(subparsers: argparse._SubParsersAction) -> None:
     """Add ``volt3d paper``."""
+    from volt3d.paper.plan import PaperPlan
+
     p = subparsers.add_parser("paper", help="reproduce the paper's tables, figures and claims (make paper)",
                               description=DESCRIPTION, epilog=EPILOG,
                               formatter_class=argparse.RawDescriptionHelpFormatter)
@@ -89,18 +96,23 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     p.add_argument("--doc", default="docs/paper-results.md", metavar="FILE.md",
                    help="the document with our numbers beside the paper's (default docs/paper-results.md; "
                         "'' for none)")
-    p.add_argument("--budget-minutes", type=float, default=120.0, metavar="M",
-                   help="time for the whole reproduction on two idle cores; sets the steps per run "
-                        "(default 120)")
-    p.add_argument("--per-category", type=int, default=80, metavar="N",
-                   help="objects per category of the dataset (default 80: 56/8/16 train/val/test)")
+    p.add_argument("--data", default=PaperPlan.data_root, metavar="ROOT",
+                   help=f"the procedural data (default {PaperPlan.data_root}; generated there if absent, "
+                        "about 35 min on two cores, outside the budget)")
+    p.add_argument("--budget-minutes", type=float, default=PaperPlan.budget_minutes, metavar="M",
+                   help="time for the whole reproduction on two idle cores, over as many sessions as it "
+                        f"takes; sets the steps per run (default {PaperPlan.budget_minutes:g}: "
+                        f"{PaperPlan.steps} steps)")
+    p.add_argument("--per-category", type=int, default=PaperPlan.per_category, metavar="N",
+                   help=f"objects per category of the set the data is drawn from (default "
+                        f"{PaperPlan.per_category}, ShapeNet's size; its split places each object)")
     p.add_argument("--steps", type=int, default=None, metavar="S",
                    help="optimiser steps per run instead of the budget's")
     p.add_argument("--only", nargs="+", default=None, metavar="NAME",
                    help="execute only these runs now (see below); finished others still enter the tables")
-    p.add_argument("--real-data", default="../shared/data/shapenet-r2n2-sample", metavar="ROOT",
-                   help="the real R2N2 sample for the sim-to-real scores (default "
-                        "../shared/data/shapenet-r2n2-sample, beside the checkout; skipped if absent)")
+    p.add_argument("--real-data", default="../shared/data/shapenet-r2n2-real", metavar="ROOT",
+                   help="real ShapeNet objects in the R2N2 layout, scored only (default "
+                        "../shared/data/shapenet-r2n2-real, beside the checkout; skipped if absent)")
     p.add_argument("--workers", type=int, default=2, metavar="N",
                    help="processes for data generation (default 2)")
     p.add_argument("--quick", action="store_true",

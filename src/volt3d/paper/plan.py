@@ -16,27 +16,39 @@ from volt3d.evaluation import EVAL_VIEWS
 
 PAPER_MODELS = ("volt", "volt_plus", "evolt", "pix2vox_a", "pix2vox_pp_a", "r2n2", "attsets")
 DEPTHS = (2, 4, 6, 8)
+# The data: some objects of the large set (``--per-category 2858 --seed 0``, ShapeNet's size) drawn with
+# generator v2, per category the first 1,000 training, 30 val and 100 test objects by sorted id
+# (``generate.first_indices``). These are the bytes of the shipped model's fine-tuning set
+# (experiments/fine_tune_v2.py data; sha256 7cebcef6...), 13,000 training objects: past the size where more
+# data stopped paying at 3,000 steps (docs/data-scaling.md: 0.538 at 5,200 objects, 0.542 at 26,000).
+SUBSET = {"train": 1000, "val": 30, "test": 100}
 SMALL_ENC_LAYERS = 4  # L of the small VolT/EVolT preset (volt3d.models.volt.small): that run is reused
 
-# The recipe offered to every model alike; nothing is tuned for one of them. The loss and the augmentation
-# are the demo's (volt3d.cli.engine.DEMO_TRAIN): with BCE alone and the horizontal flip (images mirrored,
-# voxels not), a first VolT run sat at the mean shape (val IoU 0.186 from step 225 to step 1000).
-# channels_last is off, as in the run behind the committed results (it changes speed, not the recipe).
-TRAIN = {"batch_size": 16, "lr": 1e-3, "weight_decay": 0.05, "warmup_steps": 50, "schedule": "cosine",
-         "min_lr_ratio": 0.01, "grad_clip": 1.0, "n_views_range": [1, 8], "val_views": 8, "bf16": True,
+# The recipe offered to every model alike; nothing is tuned for one of them. It is the one chosen on val
+# (docs/recipe.md: EVolT's best run of the sweep, LR 3e-4 with 50 warm-up steps, BCE + Dice, batch 16), the
+# recipe of the shipped model and of the data-scaling and sim-to-real tables. Training views are drawn from
+# 1 to 24 per step, so that the 8 -> 24-view question (C3) is asked of models that saw as many views. The
+# first run (results/paper-v1) used LR 1e-3 and 1-8 views. torch.compile is off: view counts that change
+# every step would recompile it.
+TRAIN = {"batch_size": 16, "lr": 3e-4, "weight_decay": 0.05, "warmup_steps": 50, "schedule": "cosine",
+         "min_lr_ratio": 0.01, "grad_clip": 1.0, "n_views_range": [1, 24], "val_views": 8, "bf16": True,
          "loss": "bce+dice", "preprocess": {"horizontal_flip": False},
-         "channels_last": False, "num_workers": 2, "tensorboard": False, "log_every": 10, "epochs": 10**6,
-         "ckpt_every_steps": 100}
+         "channels_last": True, "compile": False, "num_workers": 2, "tensorboard": False, "log_every": 10,
+         "epochs": 10**6, "ckpt_every_steps": 100}
 
 # Cost table (docs/paper-results.md, "Sizing"), measured by `volt3d paper --measure-costs` on the 2-core
-# Xeon this was written on: single-thread CPU seconds of one training step of TRAIN (4.5 views on average,
-# decoding included) and of one fp32 inference view. Wall seconds on two idle cores ≈ CPU seconds ×
-# WALL_PER_CPU_S (assumed: 2 threads at 70 % efficiency).
-TRAIN_CPU_S = {"volt": 0.43, "evolt": 0.42, "volt_plus": 0.49, "pix2vox_a": 1.14, "pix2vox_pp_a": 1.51,
-               "r2n2": 0.48, "attsets": 0.49}
-INFER_CPU_S = {"volt": 0.0024, "evolt": 0.0023, "volt_plus": 0.0035, "pix2vox_a": 0.0062,
-               "pix2vox_pp_a": 0.0077, "r2n2": 0.0019, "attsets": 0.0017}
+# Xeon this was written on (2026-12-16, idle, load 0.6): single-thread CPU seconds of one training step of
+# TRAIN (batch 16 at 8 and 16 views, interpolated to the mean of 12.5, bf16, channels-last, decoding
+# included) and of one fp32 inference view. Wall seconds on two idle cores ≈ CPU seconds × WALL_PER_CPU_S
+# (2 threads at 70 % efficiency; a 60-step EVolT run on the real loader took 0.35 s a step, the table 0.36).
+TRAIN_CPU_S = {"volt": 0.53, "evolt": 0.51, "volt_plus": 1.30, "pix2vox_a": 2.78, "pix2vox_pp_a": 3.89,
+               "r2n2": 0.67, "attsets": 0.62}
+INFER_CPU_S = {"volt": 0.0009, "evolt": 0.0010, "volt_plus": 0.0030, "pix2vox_a": 0.0056,
+               "pix2vox_pp_a": 0.0082, "r2n2": 0.0014, "attsets": 0.0013}
 FSCORE_CPU_S, LOAD_CPU_S, GENERATE_CPU_S, WALL_PER_CPU_S = 0.034, 0.001, 0.25, 0.7
+# A dataset at ``data_root`` is shared with other work (the shipped model was fine-tuned on it) and made once:
+# the budget counts checking it and its sha256 (2.5 GB), not generating it (about 35 min on two cores).
+DATA_FOUND_S = 60.0
 REPORT_WALL_S = 240.0  # real sample, analysis, qualitative figure, tables
 
 # The paper's numbers: Table "para" (M parameters), Table "24" (per category: IoU then F-Score@1 % of
@@ -123,7 +135,10 @@ class PaperPlan:
     results: str = "results/paper"
     doc: str | None = "docs/paper-results.md"
     real_root: str | None = None
-    per_category: int = 80
+    data_root: str | None = "data/procedural-13-v2"  # the dataset (made there if absent); None: OUT/data
+    per_category: int = 2858  # objects per category of the set the data is drawn from (the large set's size)
+    subset: dict[str, int] | None = field(default_factory=lambda: dict(SUBSET))  # per category; None: all
+    test_per_category: int | None = 20  # test objects per category the runs are scored on; None: all
     categories: tuple[str, ...] | None = None
     data_seed: int = 0
     models: tuple[str, ...] = PAPER_MODELS
@@ -131,9 +146,9 @@ class PaperPlan:
     depth_models: tuple[str, ...] = ("volt", "evolt")
     depths: tuple[int, ...] = DEPTHS
     repeat: tuple[str, int] | None = ("evolt", 1)
-    steps: int = 1000  # = paper_plan(120).steps (tested); the budget sets it in paper_plan
+    steps: int = 2000  # = paper_plan(360).steps (tested); the budget sets it in paper_plan
     train: dict[str, Any] = field(default_factory=lambda: dict(TRAIN))
-    budget_minutes: float = 120.0
+    budget_minutes: float = 360.0
     time_cap: float | None = 1.5
     analysis_objects: int = 100
     qualitative_views: tuple[int, ...] = (12, 18, 24)
@@ -144,7 +159,13 @@ class PaperPlan:
 
     @property
     def data(self) -> Path:
-        return Path(self.out) / "data"
+        return Path(self.data_root) if self.data_root else Path(self.out) / "data"
+
+    @property
+    def split_file(self) -> Path:
+        """The split every run trains, validates and is tested on: the dataset's, with the first
+        ``test_per_category`` test objects of each category (written by ``runner.prepare_data``)."""
+        return Path(self.out) / "split.json"
 
     def run_dir(self, name: str) -> Path:
         return Path(self.out) / name
@@ -165,6 +186,18 @@ def plan_runs(plan: PaperPlan) -> list[RunSpec]:
     return runs
 
 
+def plan_sizes(plan: PaperPlan) -> dict[str, int]:
+    """Objects per split the runs see: the subset's counts (or the whole set's split), test capped at
+    ``test_per_category``."""
+    k = len(plan.categories or range(13))
+    n = split_sizes(plan.per_category, 1)
+    if plan.subset is not None:
+        n = {s: min(n[s], plan.subset.get(s, n[s])) for s in n}
+    if plan.test_per_category is not None:
+        n["test"] = min(n["test"], plan.test_per_category)
+    return {s: k * v for s, v in n.items()}
+
+
 def split_sizes(per_category: int, n_categories: int = 13) -> dict[str, int]:
     """Objects per split under the generator's 70/10/20 rounding (``split_ids``)."""
     test = max(round(0.2 * per_category), 1 if per_category >= 2 else 0)
@@ -175,10 +208,12 @@ def split_sizes(per_category: int, n_categories: int = 13) -> dict[str, int]:
 
 def estimate(plan: PaperPlan, steps: int | None = None) -> dict[str, float]:
     """Estimated wall seconds of each stage on two idle cores, from the cost table:
-    ``data``, ``train NAME`` and ``eval NAME`` per run, ``report``."""
+    ``data``, ``train NAME`` and ``eval NAME`` per run, ``report``. The same on every machine: a shared
+    ``data_root`` counts as found (:data:`DATA_FOUND_S`), a plan's own data as generated."""
     steps = plan.steps if steps is None else steps
-    n = split_sizes(plan.per_category, len(plan.categories or range(13)))
-    out = {"data": GENERATE_CPU_S * sum(n.values()) * WALL_PER_CPU_S}
+    n = plan_sizes(plan)
+    out = {"data": DATA_FOUND_S if plan.data_root else GENERATE_CPU_S * sum(_generated(plan).values()) *
+           WALL_PER_CPU_S}
     for run in plan_runs(plan):
         inf = INFER_CPU_S.get(run.model, 0.005) + LOAD_CPU_S
         out[f"train {run.name}"] = steps * TRAIN_CPU_S.get(run.model, 1.0) * WALL_PER_CPU_S
@@ -188,6 +223,15 @@ def estimate(plan: PaperPlan, steps: int | None = None) -> dict[str, float]:
     return out
 
 
+def _generated(plan: PaperPlan) -> dict[str, int]:
+    """Objects per split the data stage generates (the whole subset, test objects not scored included)."""
+    k = len(plan.categories or range(13))
+    n = split_sizes(plan.per_category, 1)
+    if plan.subset is not None:
+        n = {s: min(n[s], plan.subset.get(s, n[s])) for s in n}
+    return {s: k * v for s, v in n.items()}
+
+
 def steps_for_budget(plan: PaperPlan) -> int:
     """The most steps per run (a multiple of 50, at least 50) whose estimate fits ``budget_minutes``."""
     fixed = sum(estimate(plan, steps=0).values())
@@ -195,7 +239,7 @@ def steps_for_budget(plan: PaperPlan) -> int:
     return max(50, int((plan.budget_minutes * 60 - fixed) / per_step) // 50 * 50)
 
 
-def paper_plan(budget_minutes: float = 120.0, per_category: int = 80, steps: int | None = None,
+def paper_plan(budget_minutes: float = 360.0, per_category: int = 2858, steps: int | None = None,
                **fields) -> PaperPlan:
     """The reproduction sized for ``budget_minutes`` on two cores (steps from :func:`steps_for_budget`
     unless given)."""
@@ -207,14 +251,15 @@ def quick_plan(**fields) -> PaperPlan:
     """A plan that runs in seconds: 2 categories × 5 objects, EVolT and VolT, 3 steps, 2 view counts."""
     train = {**TRAIN, "batch_size": 2, "warmup_steps": 1, "n_views_range": [1, 2], "val_views": 2,
              "num_workers": 0, "ckpt_every_steps": None, "log_every": 1}
-    base = dict(per_category=5, categories=("03001627", "04379243"), models=("evolt", "volt"), views=(1, 3),
+    base = dict(data_root=None, per_category=5, subset=None, test_per_category=None,
+                categories=("03001627", "04379243"), models=("evolt", "volt"), views=(1, 3),
                 depths=(SMALL_ENC_LAYERS,), repeat=None, steps=3, train=train, time_cap=None,
                 analysis_objects=4, qualitative_views=(1, 3), eval_batch=2, fscore_workers=1, workers=1,
                 progress=False, budget_minutes=1.0)
     return PaperPlan(**{**base, **fields})
 
 
-def measure_costs(models: Sequence[str] = PAPER_MODELS, views: tuple[int, int] = (4, 8),
+def measure_costs(models: Sequence[str] = PAPER_MODELS, views: tuple[int, int] = (8, 16),
                   repeats: int = 3) -> dict[str, dict[str, float]]:
     """Measure the cost table: per model, CPU seconds (``time.process_time``, so other jobs' load does not
     count; the caller chooses the thread count, ``volt3d paper --measure-costs`` uses one) of a bf16
@@ -241,8 +286,14 @@ def _model_costs(name: str, views: tuple[int, int], repeats: int) -> dict[str, f
 
     torch.manual_seed(0)
     b, mean_m = TRAIN["batch_size"], sum(TRAIN["n_views_range"]) / 2
+    from volt3d.engine import channels_last_2d
+    from volt3d.fast import channels_last_views
+
+    cl = TRAIN["channels_last"]
     model = create_model(name, "small").train()
-    opt = torch.optim.AdamW(model.parameters(), lr=1e-4)
+    if cl:
+        channels_last_2d(model)
+    opt = torch.optim.AdamW(model.parameters(), lr=1e-4, fused=True)
     y = (torch.rand(b, 32, 32, 32) < 0.05).float()
     side = model.input_size
 
@@ -253,7 +304,11 @@ def _model_costs(name: str, views: tuple[int, int], repeats: int) -> dict[str, f
         loss.backward()
         opt.step()
 
-    c = [cpu(step, torch.randn(b, m, 3, side, side)) for m in views]
+    def images(m: int) -> torch.Tensor:
+        x = torch.randn(b, m, 3, side, side)
+        return channels_last_views(x) if cl else x
+
+    c = [cpu(step, images(m)) for m in views]
     train = c[0] + (c[1] - c[0]) * (mean_m - views[0]) / (views[1] - views[0]) + LOAD_CPU_S * b * mean_m
     model.eval()
     with torch.inference_mode():

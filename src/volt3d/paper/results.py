@@ -27,7 +27,7 @@ from volt3d.paper.plan import (
     paper_table2,
     paper_table3,
     plan_runs,
-    split_sizes,
+    plan_sizes,
 )
 from volt3d.paper.priors import PRIOR_NAMES
 
@@ -275,7 +275,7 @@ def document(plan: PaperPlan, s: dict, t: dict[str, str], claims_md: str) -> str
     env, d, tim, tr = s["environment"], s["dataset"], s["timing"], plan.train
     rel = os.path.relpath(Path(plan.results), Path(plan.doc).parent) if plan.doc else plan.results
     eps, eps_src = s["noise_tolerance"]["value"], s["noise_tolerance"]["source"]
-    n, v_max = split_sizes(plan.per_category, len(plan.categories or range(13))), max(plan.views)
+    n, v_max = plan_sizes(plan), max(plan.views)
     est = tim["estimate_s"]
     cost = _md(["run", "train CPU-s / step", "inference CPU-s / view", "est. train min", "est. eval min"],
                [[r.name, TRAIN_CPU_S.get(r.model), INFER_CPU_S.get(r.model),

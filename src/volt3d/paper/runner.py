@@ -15,7 +15,7 @@ from typing import Any
 
 from volt3d.checkpoint import atomic_write_json
 from volt3d.paper.claims import _read, summarize, tolerance, verdicts
-from volt3d.paper.plan import PaperPlan, RunSpec, estimate, plan_runs, split_sizes
+from volt3d.paper.plan import PaperPlan, RunSpec, estimate, plan_runs, plan_sizes
 from volt3d.paper.results import _md, compare_previous, document, environment, figures, tables
 
 
@@ -28,27 +28,45 @@ def dataset_checksum(root: str | Path) -> str:
 
 
 def prepare_data(plan: PaperPlan) -> dict[str, Any]:
-    """Generate (or complete) the dataset and describe it: preset, root, sizes, sha256."""
-    from volt3d.data.procedural.generate import generate_dataset
+    """Generate (or complete) the dataset, write the plan's split (:attr:`PaperPlan.split_file`: the test
+    split capped at ``test_per_category`` per category, first ids in sorted order) and describe the data:
+    preset, root, sizes, generator, sha256 (of the whole root)."""
+    from volt3d.data.procedural.generate import DEFAULT, first_indices, generate_dataset, generate_objects
 
-    generate_dataset(plan.data, per_category=plan.per_category, seed=plan.data_seed, workers=plan.workers,
-                     categories=list(plan.categories) if plan.categories else None, progress=plan.progress)
+    cats = list(plan.categories) if plan.categories else None
+    if plan.subset is not None:
+        generate_objects(plan.data, first_indices(plan.per_category, plan.data_seed, plan.subset, cats),
+                         plan.data_seed, DEFAULT, per_category=plan.per_category, workers=plan.workers,
+                         progress=plan.progress)
+    else:
+        generate_dataset(plan.data, per_category=plan.per_category, seed=plan.data_seed, workers=plan.workers,
+                         categories=cats, progress=plan.progress)
     split = json.loads((plan.data / "ShapeNet.json").read_text())
+    k = plan.test_per_category
+    scored = [{**e, "test": sorted(e["test"])[:k] if k is not None else e["test"]} for e in split]
+    plan.split_file.parent.mkdir(parents=True, exist_ok=True)
+    text = json.dumps(scored, indent=1) + "\n"
+    if not plan.split_file.is_file() or plan.split_file.read_text() != text:
+        plan.split_file.write_text(text)
     sizes = {s: sum(len(e[s]) for e in split) for s in ("train", "val", "test")}
     return {"preset": f"procedural-{len(split)}", "root": str(plan.data), "per_category": plan.per_category,
-            "seed": plan.data_seed, "split": sizes, "sha256": dataset_checksum(plan.data)}
+            "subset_per_category": plan.subset, "seed": plan.data_seed,
+            "generator": f"shapes {DEFAULT.shapes}, materials {DEFAULT.materials}", "split": sizes,
+            "scored_test": sum(len(e["test"]) for e in scored), "split_file": str(plan.split_file),
+            "sha256": dataset_checksum(plan.data)}
 
 
 def run_config(plan: PaperPlan, run: RunSpec, cap_minutes: float | None = None):
     """The TrainConfig of one run: the shared recipe, the run's model, overrides and seed."""
     from volt3d.config import load_train_config
 
-    n_train = split_sizes(plan.per_category, len(plan.categories or range(13)))["train"]
+    n_train = plan_sizes(plan)["train"]
     epochs = math.ceil(plan.steps / max(1, n_train // plan.train["batch_size"]))
     return load_train_config(None, None, {
         **plan.train, "model": run.model, "preset": "small", "model_overrides": dict(run.overrides),
-        "data_root": str(plan.data), "out_dir": str(plan.run_dir(run.name)), "max_steps": plan.steps,
-        "seed": run.seed, "time_budget_minutes": cap_minutes, "progress": plan.progress,
+        "data_root": str(plan.data), "split_file": str(plan.split_file),
+        "out_dir": str(plan.run_dir(run.name)), "max_steps": plan.steps, "seed": run.seed,
+        "time_budget_minutes": cap_minutes, "progress": plan.progress,
         "val_every": max(1, epochs // 4)})  # about four validations, and one after the last step
 
 
@@ -94,7 +112,8 @@ def evaluate_run(plan: PaperPlan, run: RunSpec, root: str | Path | None = None,
     with warnings.catch_warnings():
         if real:
             warnings.simplefilter("ignore", RuntimeWarning)  # "no val objects": expected there
-        return evaluate(d / "checkpoints" / "best", root or plan.data, out=d / sub,
+        return evaluate(d / "checkpoints" / "best", root or plan.data, None if real else plan.split_file,
+                        out=d / sub,
                         views=sorted({1, 8, max(plan.views)} & set(plan.views)) if real else run.views,
                         batch_size=plan.eval_batch, num_workers=0 if real else plan.train["num_workers"],
                         fscore_workers=1 if real else plan.fscore_workers,
@@ -136,7 +155,8 @@ def run_plan(plan: PaperPlan, only: Sequence[str] | None = None, command: str = 
     unknown = sorted(set(only or ()) - {r.name for r in runs})
     if unknown:
         raise ValueError(f"--only: unknown runs {unknown}; this plan has {', '.join(r.name for r in runs)}")
-    todo = [r for r in runs if not only or r.name in only]
+    by_name = {r.name: r for r in runs}
+    todo = [by_name[n] for n in dict.fromkeys(only)] if only else runs  # in the order asked
     est = estimate(plan)
     progress = Progress(plan, {k: v for k, v in est.items() if " " not in k or k.split(" ", 1)[1]
                                in {r.name for r in todo}}, len(todo))

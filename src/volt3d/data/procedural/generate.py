@@ -225,6 +225,18 @@ def split_indices(per_category: int, seed: int, taxonomy_id: str, split: str) ->
     return [i for i, m in enumerate(ids) if m in chosen]
 
 
+def first_indices(per_category: int, seed: int, counts: dict[str, int],
+                  categories: Sequence[str] | None = None) -> dict[str, list[int]]:
+    """``{taxonomy_id: indices}``: per category, the first ``counts[split]`` objects of each split (by sorted
+    id, which is an md5 hash: a fixed random subset) of the set of ``per_category`` objects and ``seed``.
+    With :func:`generate_objects` (``per_category=`` the same), some objects of a large set under their own
+    split and ids, e.g. a smaller training set with the large set's val and test objects."""
+    return {t: sorted(i for split, k in counts.items()
+                      for i in sorted(split_indices(per_category, seed, t, split),
+                                      key=lambda i, t=t: model_id(seed, t, i))[:k])
+            for t in (categories or FAMILIES)}
+
+
 def generate_objects(
     out_dir: str | os.PathLike,
     indices: dict[str, Sequence[int]],
