@@ -7,6 +7,7 @@ import dataclasses
 import hashlib
 import json
 import math
+import os
 import time
 import warnings
 from collections.abc import Sequence
@@ -120,6 +121,10 @@ def evaluate_run(plan: PaperPlan, run: RunSpec, root: str | Path | None = None,
                         progress=plan.progress and not real)
 
 
+def _load() -> float | None:
+    return round(os.getloadavg()[0], 2) if hasattr(os, "getloadavg") else None
+
+
 class Progress:
     """Prints the stage (run k of n), the time so far and the ETA: the cost-table estimate of what is
     left, scaled by the pace measured on the stages done in this session."""
@@ -142,7 +147,7 @@ class Progress:
 
     def end(self, stage: str, t0: float, skipped: bool = False) -> float:
         dt, est = time.perf_counter() - t0, self.left.pop(stage, 0.0)
-        if not skipped:
+        if not skipped and stage != "data":  # the pace of training and evaluation (data is a fixed guess)
             self.est_done, self.act_done = self.est_done + est, self.act_done + dt
         return dt
 
@@ -165,10 +170,13 @@ def run_plan(plan: PaperPlan, only: Sequence[str] | None = None, command: str = 
 
     def stage(name: str, fn, k: int | None = None, done: bool = False):
         t0 = progress.begin(name, k, " (finished: skipped)" if done else "")
+        load0 = _load()
         value = fn()
         dt = progress.end(name, t0, skipped=done)
         if not done:
             state["stages"][name] = state["stages"].get(name, 0.0) + dt
+            # the 1-minute load average as the stage began and ended, per session (a resumed stage adds one)
+            state.setdefault("load", {}).setdefault(name, []).append([load0, _load()])
             atomic_write_json(state_path, state)
         return value
 
@@ -182,7 +190,7 @@ def run_plan(plan: PaperPlan, only: Sequence[str] | None = None, command: str = 
         stage(f"eval {run.name}", lambda run=run: evaluate_run(plan, run), k,
               done=(d / "eval" / "results.json").is_file())
     summary = stage("report", lambda: write_results(plan, runs, data, command=command, stages=state["stages"],
-                                                    started=time.perf_counter()))
+                                                    started=time.perf_counter(), loads=state.get("load")))
     if plan.progress:
         doc = f", document {plan.doc}" if plan.doc else ""
         print(f"[volt3d paper] finished; {sum(state['stages'].values()) / 60:.1f} min of work in all "
@@ -191,7 +199,8 @@ def run_plan(plan: PaperPlan, only: Sequence[str] | None = None, command: str = 
 
 
 def write_results(plan: PaperPlan, runs: Sequence[RunSpec], data: dict, *, command: str = "volt3d paper",
-                  stages: dict[str, float] | None = None, started: float | None = None) -> dict:
+                  stages: dict[str, float] | None = None, started: float | None = None,
+                  loads: dict[str, list] | None = None) -> dict:
     """Real-sample scores, the summary, figures, claims, ``RESULTS/{paper.json, tables.md, claims.md}``
     and the document; returns the summary (with ``claims``)."""
     res = Path(plan.results)
@@ -214,7 +223,7 @@ def write_results(plan: PaperPlan, runs: Sequence[RunSpec], data: dict, *, comma
     if started is not None:
         stages["report"] = stages.get("report", 0.0) + time.perf_counter() - started
     s["timing"] = {"measured_wall_s": sum(stages.values()), "stages_s": stages, "estimate_s": est,
-                   "estimate_total_s": sum(est.values())}
+                   "estimate_total_s": sum(est.values()), "load": dict(loads or {})}
     s["dataset"], s["environment"] = data, environment(command)
     s["notes"] = [real_note] if real_note else []
     s["notes"] += compare_previous(s, _read(res / "paper.json"))
