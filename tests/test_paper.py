@@ -218,3 +218,77 @@ def test_cli_dry_run_and_help(capsys):
     with pytest.raises(SystemExit):
         main(["paper", "--help"])
     assert "--budget-minutes" in capsys.readouterr().out
+
+
+def test_ranking_per_pair_against_the_noise():
+    s = _numbers()  # noise 0.008
+    s["iou"].update({"volt_plus": {24: 0.69}, "pix2vox_pp_a": {24: 0.665}})
+    got = {(r["a"], r["b"]): r for r in paper.ranking(s)}
+    assert got[("evolt", "volt_plus")]["verdict"] == "reproduced"  # +0.010 > 0.008
+    assert got[("volt_plus", "volt")]["verdict"] == "reproduced" and got[("volt_plus", "volt")]["views"] == 24
+    assert got[("volt", "pix2vox_pp_a")]["verdict"] == "reproduced"  # -0.005: within ±0.008, as "≈" asks
+    assert got[("pix2vox_pp_a", "pix2vox_a")]["verdict"] == "reproduced"
+    assert got[("evolt", "volt_plus")]["paper_d"] == pytest.approx(0.738 - 0.716)
+    s["iou"]["volt_plus"][24] = 0.702
+    s["iou"]["pix2vox_pp_a"][24] = 0.58  # 0.025 below Pix2Vox-A
+    got = {(r["a"], r["b"]): r["verdict"] for r in paper.ranking(s)}
+    assert got[("evolt", "volt_plus")] == "within noise" and got[("volt", "pix2vox_pp_a")] == "not reproduced"
+    assert got[("pix2vox_pp_a", "pix2vox_a")] == "reversed"
+    del s["iou"]["volt_plus"]
+    assert paper.ranking(s)[0]["verdict"] == "not measured" and paper.ranking(s)[0]["d"] is None
+
+
+def test_changes_name_both_verdicts_and_what_moved():
+    before = _numbers(volt24=0.20, evolt24=0.42)
+    before.update(priors={"global": {"iou": 0.19}, "category": {"iou": 0.43}},
+                  plan={"steps": 1000, "train": {"lr": 1e-3, "n_views_range": [1, 8]}},
+                  dataset={"split": {"train": 728}})
+    before["claims"] = paper.verdicts(before)
+    now = _numbers()
+    now.update(priors={"global": {"iou": 0.19}, "category": {"iou": 0.40}},
+               plan={"steps": 2000, "train": {"lr": 3e-4, "n_views_range": [1, 24]}},
+               dataset={"split": {"train": 13000}})
+    now["claims"] = paper.verdicts(now)
+    c = {x["claim"]: x for x in paper.changes(now, before)}
+    assert list(c) == ["C1", "C2", "C3", "C4", "C5"]
+    assert c["C1"]["before"] == c["C1"]["now"] == "holds" and not c["C1"]["changed"]
+    assert "VolT was at the global mean shape (0.200" in c["C1"]["text"]
+    assert "now above the category mean shape (0.660 against 0.400)" in c["C1"]["text"]
+    assert "Then 1000 steps on 728" in c["C1"]["text"] and "now 2000 steps on 13000" in c["C1"]["text"]
+    assert "[1, 24]" in c["C3"]["text"] and "unchanged" in c["C4"]["text"]
+    assert paper.changes(now, None) == []
+
+
+def test_c3_names_the_training_views():
+    s = _numbers(evolt24=0.64, volt24=0.62)  # no gain from 8 to 24 views: not shown
+    s["train_views"] = [1, 8]
+    assert "Training used at most 8 views" in paper.verdicts(s)[2]["text"]
+    s["train_views"] = [1, 24]
+    assert "Training drew 1 to 24 views" in paper.verdicts(s)[2]["text"]
+
+
+def test_plan_reads_a_shared_root_and_scores_a_fixed_test_subset(tmp_path):
+    plan = paper.paper_plan(out=str(tmp_path / "runs"))
+    assert plan.data == Path("data/procedural-13-v2") and plan.split_file == tmp_path / "runs" / "split.json"
+    assert paper.plan_sizes(plan) == {"train": 13000, "val": 390, "test": 260}
+    assert paper.estimate(plan)["data"] == paper.DATA_FOUND_S  # generation is outside the budget
+    own = paper.paper_plan(out=str(tmp_path / "own"), data_root=None, subset=None, test_per_category=None,
+                           per_category=80)
+    assert own.data == tmp_path / "own" / "data" and paper.plan_sizes(own) == paper.split_sizes(80)
+    assert paper.estimate(own)["data"] > paper.DATA_FOUND_S
+
+
+def test_only_runs_in_the_order_given(quick, monkeypatch):
+    plan, _ = quick
+    order = []
+    monkeypatch.setattr("volt3d.paper.runner.train_run", lambda plan, run, cap=None: order.append(run.name))
+    monkeypatch.setattr("volt3d.paper.runner.evaluate_run", lambda plan, run, **kw: None)
+    monkeypatch.setattr("volt3d.paper.runner.write_results", lambda *a, **kw: {})
+    for r in paper.plan_runs(plan):
+        (plan.run_dir(r.name) / "paper-train.json").rename(plan.run_dir(r.name) / "done.json")
+    try:
+        paper.run_plan(plan, only=["volt", "evolt"])
+    finally:
+        for r in paper.plan_runs(plan):
+            (plan.run_dir(r.name) / "done.json").rename(plan.run_dir(r.name) / "paper-train.json")
+    assert order == ["volt", "evolt"]

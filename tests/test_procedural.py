@@ -542,3 +542,18 @@ def test_cli_generator_flags(tmp_path):
                  "lamp", "--workers", "1"]) == 0
     assert gen.read_generator(tmp_path / "plain") == gen.DEFAULT
 
+
+
+def test_first_indices_take_the_first_ids_of_each_split():
+    """first_indices: per category the first k objects of each split by sorted id, nothing else; with
+    generate_objects they are the objects of a smaller set under the large set's own split."""
+    chair = "03001627"
+    got = gen.first_indices(2858, 0, {"train": 3, "val": 1, "test": 2}, [chair])
+    assert list(got) == [chair] and len(got[chair]) == 6 and got[chair] == sorted(got[chair])
+    for split, k in (("train", 3), ("val", 1), ("test", 2)):
+        idx = gen.split_indices(2858, 0, chair, split)
+        ids = sorted(gen.model_id(0, chair, i) for i in idx)
+        chosen = sorted(gen.model_id(0, chair, i) for i in got[chair] if i in idx)
+        assert chosen == ids[:k], split
+    every = gen.first_indices(10, 0, {"train": 100})  # more than there are: the whole split
+    assert len(every) == 13 and all(v == gen.split_indices(10, 0, t, "train") for t, v in every.items())

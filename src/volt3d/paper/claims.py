@@ -64,8 +64,25 @@ def summarize(plan: PaperPlan, runs: Sequence[RunSpec]) -> dict[str, Any]:
     s["depth"] = {m: dict(sorted(d.items())) for m, d in s["depth"].items()}
     s["params"] = {m: {"paper": count_params(m, "paper"), "small": count_params(m, "small")}
                    for m in dict.fromkeys([*plan.models, "evolt", "pix2vox_a", "pix2vox_pp_a"])}
-    s["priors"] = prior_baselines(plan.data) if (Path(plan.data) / "ShapeNet.json").is_file() else {}
+    split = plan.split_file if plan.split_file.is_file() else None  # the scored test objects
+    has_data = (Path(plan.data) / "ShapeNet.json").is_file()
+    s["priors"] = prior_baselines(plan.data, split_file=split) if has_data else {}
+    real = Path(plan.real_root) if plan.real_root else None
+    s["real_priors"] = (prior_baselines(plan.data, split_file=split, eval_root=real)
+                        if s["priors"] and real is not None and (real / "ShapeNet.json").is_file() else {})
+    s["train_views"] = list(plan.train.get("n_views_range") or [plan.train.get("n_views", 8)] * 2)
+    s["val_curves"] = {r.name: _val_curve(plan.run_dir(r.name) / "metrics.jsonl") for r in runs}
     return s
+
+
+def _val_curve(path: Path) -> dict[int, float]:
+    """``{step: val IoU at the best threshold}`` of a run's metrics log (empty if none)."""
+    from volt3d.report import read_metrics
+
+    if not path.is_file():
+        return {}
+    return {int(r["step"]): float(r["val_iou_best_threshold"]) for r in read_metrics(path)
+            if r.get("split") == "val" and "val_iou_best_threshold" in r}
 
 
 MIN_TOL, ASSUMED_TOL = 0.005, 0.01
@@ -144,8 +161,11 @@ def verdicts(summary: dict) -> list[dict]:
         t = min(g["volt"], g["evolt"])
         v = ("holds" if t > g["pix2vox_a"] + eps and t > eps else
              "does not hold" if max(g["volt"], g["evolt"]) <= g["pix2vox_a"] else "not shown (within noise)")
-        why = "" if v == "holds" else (" Training used at most 8 views; a model that has not learned to fuse "
-                                       "many views gains little beyond them.")
+        hi_train = (summary.get("train_views") or [1, 8])[1]
+        why = "" if v == "holds" else (
+            f" Training used at most {hi_train} views; a model that has not learned to fuse many views gains "
+            "little beyond them." if hi_train < hi else
+            f" Training drew 1 to {hi_train} views, so the models saw as many views as they are tested on.")
         out.append(_verdict("C3", v, f"IoU gain {lo}→{hi} views: " + ", ".join(
             f"{label(m)} {x:+.3f}" for m, x in g.items()) + f" (noise ±{eps:.3f}; paper: EVolT +0.040, "
             f"Pix2Vox-A +0.004).{why}", {"from": lo, "to": hi, "gain": g, "noise": eps}))
@@ -185,3 +205,97 @@ def verdicts(summary: dict) -> list[dict]:
 
 def _fmt_curve(d: dict[int, float]) -> str:
     return ", ".join(f"L{k} {x:.3f}" for k, x in sorted(d.items()))
+
+
+# The paper's ranking on 24-view IoU (Table 2, overall): EVolT > VolT+ > VolT ≈ Pix2Vox++/A > Pix2Vox-A, as
+# adjacent pairs (a, relation, b) with the paper's difference a - b.
+PAPER_RANKING = (("evolt", ">", "volt_plus"), ("volt_plus", ">", "volt"), ("volt", "≈", "pix2vox_pp_a"),
+                 ("pix2vox_pp_a", ">", "pix2vox_a"))
+
+
+def ranking(summary: dict, pairs: Sequence[tuple[str, str, str]] = PAPER_RANKING) -> list[dict]:
+    """Each pair of the paper's ranking at the largest common view count, against the noise ε: ``a > b`` is
+    ``reproduced`` when ours differ by more than +ε, ``reversed`` below -ε, else ``within noise``;
+    ``a ≈ b`` is ``reproduced`` within ±ε, else ``not reproduced``. ``not measured`` without both runs."""
+    from volt3d.paper.plan import paper_table2
+
+    iou, eps = summary.get("iou", {}), tolerance(summary)[0]
+    ref = paper_table2()["overall"]
+    out = []
+    for a, rel, b in pairs:
+        row = {"a": a, "relation": rel, "b": b, "paper_d": ref[a][0] - ref[b][0], "noise": eps}
+        if a not in iou or b not in iou:
+            out.append({**row, "views": None, "d": None, "verdict": "not measured"})
+            continue
+        v = max(set(iou[a]) & set(iou[b]), key=int)
+        d = iou[a][v] - iou[b][v]
+        if rel == ">":
+            verdict = "reproduced" if d > eps else "reversed" if d < -eps else "within noise"
+        else:
+            verdict = "reproduced" if abs(d) <= eps else "not reproduced"
+        out.append({**row, "views": int(v), "d": d, "verdict": verdict})
+    return out
+
+
+def _status(iou: float | None, priors: dict) -> str:
+    """Where a score stands against the shape priors, in words."""
+    glob, cat = (priors.get(k, {}).get("iou") for k in ("global", "category"))
+    if iou is None or glob is None or cat is None:
+        return "unscored"
+    if iou <= glob + ASSUMED_TOL:
+        return f"at the global mean shape ({iou:.3f}; prior {glob:.3f})"
+    if iou <= cat + ASSUMED_TOL:
+        return f"at or below the category mean shape ({iou:.3f}; prior {cat:.3f})"
+    return f"above the category mean shape ({iou:.3f} against {cat:.3f})"
+
+
+def changes(summary: dict, previous: dict | None) -> list[dict]:
+    """Per claim, the previous run's verdict beside this one's, and a sentence on what changed and why:
+    the set-up (steps, data, LR, training views) and the numbers behind each claim, then and now."""
+    if not previous or not previous.get("claims"):
+        return []
+    prev = {c["claim"]: c for c in previous["claims"]}
+    pp, np_ = previous.get("plan") or {}, summary.get("plan") or {}
+    ptr, ntr = pp.get("train") or {}, np_.get("train") or {}
+    n0, n1 = ((x.get("dataset") or {}).get("split", {}).get("train") for x in (previous, summary))
+    setup = (f"Then {pp.get('steps')} steps on {n0} "
+             f"training objects at LR {ptr.get('lr')} with {ptr.get('n_views_range')} training views; now "
+             f"{np_.get('steps')} steps on {n1} at "
+             f"LR {ntr.get('lr')} with {ntr.get('n_views_range')}.")
+    hi = str(max(summary.get("views") or [24]))
+
+    def at(s: dict, m: str) -> float | None:
+        x = (s.get("iou") or {}).get(m) or {}
+        return x.get(hi, x.get(int(hi)))
+
+    out = []
+    for c in summary.get("claims", []):
+        k, before = c["claim"], prev.get(c["claim"], {})
+        if k == "C1":
+            why = (f"VolT was {_status(at(previous, 'volt'), previous.get('priors') or {})} and is now "
+                   f"{_status(at(summary, 'volt'), summary.get('priors') or {})}; EVolT was "
+                   f"{_status(at(previous, 'evolt'), previous.get('priors') or {})} and is now "
+                   f"{_status(at(summary, 'evolt'), summary.get('priors') or {})}.")
+        elif k == "C2":
+            d0, d1 = previous.get("divergence") or {}, summary.get("divergence") or {}
+            why = "D per layer after the first, " + "; ".join(
+                f"{label(m)} then {', '.join(f'{x:.3g}' for x in d0.get(m, [])[1:]) or '–'}, now "
+                f"{', '.join(f'{x:.3g}' for x in d1.get(m, [])[1:]) or '–'}" for m in ("evolt", "volt")) + "."
+        elif k == "C3":
+            g0, g1 = ((x.get("numbers") or {}).get("gain") or {} for x in (before, c))
+            why = ("IoU gain from 8 to 24 views, " + "; ".join(
+                f"{label(m)} then {g0[m]:+.3f}, now {g1[m]:+.3f}" for m in ("evolt", "volt", "pix2vox_a")
+                if m in g0 and m in g1) + f". Training views were {ptr.get('n_views_range')}, now "
+                f"{ntr.get('n_views_range')}.")
+        elif k == "C4":
+            why = "Parameter counts do not depend on training: unchanged by construction."
+        else:
+            a0, a1 = ((x.get("numbers") or {}) for x in (before, c))
+            nan = float("nan")
+            why = (f"drop from the best to the deepest encoder, VolT then {a0.get('drop_volt', nan):.3f}, "
+                   f"now {a1.get('drop_volt', nan):.3f}; EVolT then "
+                   f"{a0.get('drop_evolt', nan):.3f}, now {a1.get('drop_evolt', nan):.3f}.")
+        out.append({"claim": k, "before": before.get("verdict", "not measured"), "now": c["verdict"],
+                    "changed": before.get("verdict") != c["verdict"],
+                    "text": why + ("" if k == "C4" else " " + setup)})
+    return out

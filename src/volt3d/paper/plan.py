@@ -134,6 +134,7 @@ class PaperPlan:
     out: str = "runs/paper"
     results: str = "results/paper"
     doc: str | None = "docs/paper-results.md"
+    previous: str | None = "results/paper-v1"  # the first run's results: each verdict is compared with it
     real_root: str | None = None
     data_root: str | None = "data/procedural-13-v2"  # the dataset (made there if absent); None: OUT/data
     per_category: int = 2858  # objects per category of the set the data is drawn from (the large set's size)
@@ -251,7 +252,7 @@ def quick_plan(**fields) -> PaperPlan:
     """A plan that runs in seconds: 2 categories × 5 objects, EVolT and VolT, 3 steps, 2 view counts."""
     train = {**TRAIN, "batch_size": 2, "warmup_steps": 1, "n_views_range": [1, 2], "val_views": 2,
              "num_workers": 0, "ckpt_every_steps": None, "log_every": 1}
-    base = dict(data_root=None, per_category=5, subset=None, test_per_category=None,
+    base = dict(previous=None, data_root=None, per_category=5, subset=None, test_per_category=None,
                 categories=("03001627", "04379243"), models=("evolt", "volt"), views=(1, 3),
                 depths=(SMALL_ENC_LAYERS,), repeat=None, steps=3, train=train, time_cap=None,
                 analysis_objects=4, qualitative_views=(1, 3), eval_batch=2, fscore_workers=1, workers=1,

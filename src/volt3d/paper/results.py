@@ -78,6 +78,16 @@ def tables(plan: PaperPlan, s: dict, evals: dict[str, dict]) -> dict[str, str]:
         below = [label(m) for m in models if s["iou"][m].get(v_max, 1.0) <= s["priors"]["category"]["iou"]]
         t["priors"] += (f"\n\nSystems at or below the category mean shape at {v_max} views: "
                         + (", ".join(below) if below else "none") + ".")
+    if s.get("priors") and models:
+        t["against_priors"] = _against_priors(s, models, v_max)
+    if s.get("ranking"):
+        t["ranking"] = _md(["paper's pair", "paper ΔIoU (24 views)", "ours ΔIoU", "noise ±ε", "verdict"], [
+            [f"{label(r['a'])} {r['relation']} {label(r['b'])}", f"{r['paper_d']:+.3f}",
+             "–" if r["d"] is None else f"{r['d']:+.3f}", f"{r['noise']:.3f}", f"**{r['verdict']}**"]
+            for r in s["ranking"]])
+    if s.get("changes"):
+        t["changes"] = _md(["claim", "first run", "this run", "what changed"], [
+            [c["claim"], c["before"], f"**{c['now']}**", c["text"]] for c in s["changes"]])
     dep = s["depth"]
     depths = sorted({int(k) for d in dep.values() for k in d})
     t["depth"] = _md(["L", *[f"{label(m)} {k}" for m in dep for k in ("IoU", "F")]],
@@ -87,10 +97,16 @@ def tables(plan: PaperPlan, s: dict, evals: dict[str, dict]) -> dict[str, str]:
         v = max(next(iter(s["real"].values())))
         cats = sorted({c for r in s["real"].values() for c in r[v]["per_category"]})
         names = {c: x["name"] for r in s["real"].values() for c, x in r[v]["per_category"].items()}
-        t["real"] = _md(["System", *[f"IoU {names[c]}" for c in cats], "IoU mean", "F-Score mean"], [
-            [label(m), *[r[v]["per_category"].get(c, {}).get("iou") for c in cats], r[v]["iou"],
-             r[v]["fscore"]] for m, r in s["real"].items()])
-        t["real"] += f"\n\n{v} views of each real object; threshold chosen on procedural val."
+        rows = [[label(m), *[r[v]["per_category"].get(c, {}).get("iou") for c in cats], r[v]["iou"],
+                 r[v]["fscore"], (r.get(1) or {}).get("iou")] for m, r in s["real"].items()]
+        rows += [[f"*{PRIOR_NAMES[k]}*", *[p_["per_category"].get(c) for c in cats], p_["iou"], None, None]
+                 for k, p_ in (s.get("real_priors") or {}).items()]
+        t["real"] = _md(["System", *[f"IoU {names[c]}" for c in cats], f"IoU mean ({v} views)",
+                         "F-Score mean", "IoU mean (1 view)"], rows)
+        t["real"] += (f"\n\n{v} views of each real object (the 1-view column: the first view alone); "
+                      "threshold chosen on procedural val. The priors (in italics) are the means of the "
+                      "procedural training shapes, thresholded on procedural val, scored on the real "
+                      "objects.")
     if s["noise"]:
         n = s["noise"]
         t["noise"] = _md(["views", "IoU seed 0", f"IoU seed {n['seeds'][1]}", "|ΔIoU|", "F seed 0",
@@ -103,6 +119,24 @@ def tables(plan: PaperPlan, s: dict, evals: dict[str, dict]) -> dict[str, str]:
          round(i["time_cap_minutes"], 1) if i and i.get("time_cap_minutes") else None]
         for name, i in s["training"].items()])
     return t
+
+
+def _against_priors(s: dict, models: Sequence[str], v: int) -> str:
+    """Each system's IoU beside the priors, the margin over the category prior, and the last validations
+    (still rising or flat), which say whether a system below the prior ran out of steps."""
+    cat, glob = s["priors"]["category"]["iou"], s["priors"]["global"]["iou"]
+    rows = []
+    for m in models:
+        x = s["iou"][m].get(v)
+        curve = s.get("val_curves", {}).get(m) or {}
+        steps = sorted(curve)
+        trend = " → ".join(f"{curve[k]:.3f}" for k in steps[-3:]) if steps else "–"
+        beyond = x is not None and x > cat
+        rows.append([label(m), x, s["fscore"][m].get(v), f"{x - cat:+.3f}" if x is not None else "–",
+                     f"{x - glob:+.3f}" if x is not None else "–", "yes" if beyond else "**no**", trend])
+    return (_md(["System", f"IoU ({v} views)", "F-Score", "− category prior", "− global prior",
+                 "beyond the category prior", "val IoU at the last validations (8 views)"], rows)
+            + f"\n\nCategory mean shape {cat:.3f}, global mean shape {glob:.3f} on the same test objects.")
 
 
 def plot_bars(s: dict, path: Path, models: Sequence[str] = ("evolt", "volt", "pix2vox_a")) -> bool:
@@ -270,31 +304,51 @@ def compare_previous(s: dict, previous: dict | None) -> list[str]:
     return notes
 
 
+def _loads(tim: dict) -> str:
+    """The range of the 1-minute load average over the stages' starts and ends, in words."""
+    xs = [x for pairs in (tim.get("load") or {}).values() for pair in pairs for x in pair if x is not None]
+    return f"{min(xs):.1f}–{max(xs):.1f}" if xs else "not recorded"
+
+
 def document(plan: PaperPlan, s: dict, t: dict[str, str], claims_md: str) -> str:
-    """``docs/paper-results.md``: our numbers beside the paper's, how the run was sized, the verdicts."""
+    """``docs/paper-results.md``: our numbers beside the paper's and the priors, how the run was sized, the
+    verdicts and what changed since the previous run."""
     env, d, tim, tr = s["environment"], s["dataset"], s["timing"], plan.train
     rel = os.path.relpath(Path(plan.results), Path(plan.doc).parent) if plan.doc else plan.results
     eps, eps_src = s["noise_tolerance"]["value"], s["noise_tolerance"]["source"]
     n, v_max = plan_sizes(plan), max(plan.views)
     est = tim["estimate_s"]
-    cost = _md(["run", "train CPU-s / step", "inference CPU-s / view", "est. train min", "est. eval min"],
+    cost = _md(["run", "train CPU-s / step", "inference CPU-s / view", "est. train min", "est. eval min",
+                "measured train min", "measured eval min"],
                [[r.name, TRAIN_CPU_S.get(r.model), INFER_CPU_S.get(r.model),
-                 f"{est.get(f'train {r.name}', 0) / 60:.1f}", f"{est.get(f'eval {r.name}', 0) / 60:.1f}"]
+                 f"{est.get(f'train {r.name}', 0) / 60:.1f}", f"{est.get(f'eval {r.name}', 0) / 60:.1f}",
+                 *[f"{tim['stages_s'][k] / 60:.1f}" if k in tim["stages_s"] else "–"
+                   for k in (f"train {r.name}", f"eval {r.name}")]]
                 for r in plan_runs(plan)])
     cap = f"{plan.time_cap}× its planned time" if plan.time_cap else "no limit"
     flip = "on" if (tr.get("preprocess") or {}).get("horizontal_flip", True) else "off"
-    load = ", ".join(f"{x:.1f}" for x in env["load_average"] or [])
     modified = " (working tree modified)" if env["tree_modified"] else ""
     figs = "\n\n".join(f"![{f[:-4]}]({rel}/{f})" for f in s["figures"])
     notes = "\n".join(f"- {x}" for x in s["notes"]) or "None."
+    prev = ""
+    if plan.previous and plan.doc:
+        prev_doc = os.path.relpath(Path(plan.previous).parent.parent / "docs" / "paper-results-v1.md",
+                                   Path(plan.doc).parent)
+        prev = (f"The first run (1,000 steps on 728 objects) is kept as a record in `{plan.previous}/` and "
+                f"[{Path(prev_doc).name}]({prev_doc}).")
+    sub = plan.subset or {}
+    per_cat_test = n["test"] // len(plan.categories or range(13))
+    data_line = (f"per category the first {sub.get('train')} training, {sub.get('val')} val and "
+                 f"{sub.get('test')} test objects (by sorted id) of the set of {d['per_category']} objects "
+                 "per category" if plan.subset else f"{d['per_category']} objects per category")
     return f"""# The paper on the procedural benchmark
 
 Generated by `{env['command']}` (`volt3d.paper`): every number here is measured by that command and
 every verdict is computed from these numbers. Commit `{env['commit']}`{modified}, {env['date']};
-{env['machine']}; torch {env['torch']}; load average at the end {load}.
-Measured work time **{tim['measured_wall_s'] / 60:.1f} min** over all sessions (estimate
-{tim['estimate_total_s'] / 60:.1f} min; budget {plan.budget_minutes:g} min). Everything is in
-`{plan.results}/paper.json`.
+{env['machine']}; torch {env['torch']}. Measured work time **{tim['measured_wall_s'] / 60:.1f} min**
+over all sessions (estimate {tim['estimate_total_s'] / 60:.1f} min; budget {plan.budget_minutes:g} min);
+1-minute load average {_loads(tim)} at the stages' starts and ends. Data sha256 `{d['sha256']}`.
+Everything is in `{plan.results}/paper.json`. {prev}
 
 ## Verdicts
 
@@ -302,33 +356,47 @@ Measured work time **{tim['measured_wall_s'] / 60:.1f} min** over all sessions (
 
 Run-to-run noise ε = {eps:.3f} IoU, {eps_src}. "Not shown" means that the difference lies within ±ε.
 
+## What changed since the first run
+
+{t.get('changes', 'No previous run to compare with.')}
+
+## The paper's ranking, pair by pair ({v_max}-view IoU)
+
+{t.get('ranking', 'Not measured.')}
+
+## Every system against the shape priors
+
+The mean training occupancy, for all objects or per category (the category given), thresholded on val
+(`volt3d.paper.priors`): a system must beat the category prior to show that it reads shapes from its
+views.
+
+{t.get('against_priors', 'Not measured (no dataset).')}
+
 ## Set-up
 
-- Data `{d['preset']}`: {d['per_category']} objects per category, seed {d['seed']}, {d['split']['train']} /
-  {d['split']['val']} / {d['split']['test']} train / val / test objects; sha256 of the files
-  `{d['sha256']}` (a rerun with another checksum scores on other bytes).
-- Every run: the small preset and the same recipe (`volt3d.paper.TRAIN`), **{plan.steps} optimiser steps**:
-  batch {tr['batch_size']}, training views drawn uniformly from {tr['n_views_range']} per step, AdamW lr
-  {tr['lr']} (β 0.9 / 0.999, weight decay {tr['weight_decay']}), {tr['warmup_steps']} warm-up steps then
-  cosine, gradient clip {tr['grad_clip']}, loss {tr['loss']}, horizontal flip {flip}, bf16 autocast; best
-  checkpoint by val IoU at {tr['val_views']} views.
-  The budget is the same number of steps, not of minutes: every model sees the same data and a
-  rerun trains the same runs on any machine. Time cap per run: {cap} ("stopped by" `time_budget` below
-  would mean a run ended early).
+- Data `{d['preset']}`, generator {d.get('generator', 'v1')}: {data_line}, seed {d['seed']};
+  {d['split']['train']} / {d['split']['val']} / {d['split']['test']} train / val / test objects, of which
+  the first {per_cat_test} test objects per category ({d.get('scored_test', n['test'])}) are scored;
+  sha256 of the files `{d['sha256']}` (a rerun with another checksum scores on other bytes).
+- Every run: the small preset and the same recipe (`volt3d.paper.TRAIN`, the one chosen on val in
+  [recipe.md](recipe.md)), **{plan.steps} optimiser steps**: batch {tr['batch_size']}, training views drawn
+  uniformly from {tr['n_views_range']} per step, AdamW lr {tr['lr']} (β 0.9 / 0.999, weight decay
+  {tr['weight_decay']}), {tr['warmup_steps']} warm-up steps then cosine, gradient clip {tr['grad_clip']},
+  loss {tr['loss']}, horizontal flip {flip}, bf16 autocast, channels-last; best checkpoint by val IoU at
+  {tr['val_views']} views. The budget is the same number of steps, not of minutes: every model sees the
+  same data and a rerun trains the same runs on any machine. Time cap per run: {cap} ("stopped by"
+  `time_budget` below would mean a run ended early).
 - Evaluation: threshold chosen on val at {v_max} views among 0.2 / 0.3 / 0.4 / 0.5 and applied to test
   with the first M renderings; IoU as the sample-weighted mean, F-Score@1 % by the what3d recipe
   (`volt3d.metrics`).
 
 ### Sizing
 
-Single-thread CPU seconds per training step (batch 16, at 4 and 8 views, interpolated to the mean of
-4.5; bf16; data loading added) and per fp32 inference view were measured for each small preset on this
-machine with `torch.set_num_threads(1)`: the CPU was shared by other jobs, under which two threads ran
-3-5× slower, so single-thread CPU time was the stable measure. One F-score costs {FSCORE_CPU_S} CPU-s,
-decoding a view {LOAD_CPU_S} CPU-s. Two idle cores are assumed to deliver {WALL_PER_CPU_S} wall-s per
-CPU-s. {plan.per_category} objects per category give {n['test']} test objects (the divergence analysis takes
-{plan.analysis_objects}) at 1.5-4 min of evaluation per system; the steps per run are then the most that
-fit the budget (`volt3d.paper.steps_for_budget`):
+Single-thread CPU seconds per training step (batch 16 at 8 and 16 views, interpolated to the mean of
+12.5; bf16, channels-last; decoding {LOAD_CPU_S} CPU-s a view added) and per fp32 inference view, measured
+for each small preset on this machine by `volt3d paper --measure-costs`. One F-score costs
+{FSCORE_CPU_S} CPU-s. Two idle cores are assumed to deliver {WALL_PER_CPU_S} wall-s per CPU-s. The steps
+per run are the most that fit the budget (`volt3d.paper.steps_for_budget`):
 
 {cost}
 
@@ -346,10 +414,7 @@ fit the budget (`volt3d.paper.steps_for_budget`):
 
 {t['table3_vs_paper']}
 
-## Reference: shape priors that ignore the images
-
-The mean training occupancy, for all objects or per category (the category given), thresholded on val
-(`volt3d.paper.priors`): a system must beat these to show that it reads shapes from its views.
+## Reference: the shape priors
 
 {t.get('priors', 'Not measured (no dataset).')}
 
@@ -361,7 +426,9 @@ The mean training occupancy, for all objects or per category (the category given
 
 {t['depth']}
 
-## Sim-to-real: the two real ShapeNet objects
+## Sim-to-real: the real ShapeNet objects
+
+Scored only: no run trained on them or was chosen with them.
 
 {t.get('real', 'Not measured: ' + '; '.join(s['notes']))}
 
@@ -384,7 +451,8 @@ The mean training occupancy, for all objects or per category (the category given
 ## What differs from the paper
 
 Small presets (VolT family: d = 128, 4 encoder and 2 decoder blocks, 128² input, about 2 M parameters)
-trained for minutes on procedural shapes on a CPU, without pretrained weights and without Pix2Vox's
-refiner, where the paper trains its models to convergence on ShapeNet. Absolute numbers are therefore
-not comparable with the paper's; the claims concern differences, which is what the verdicts test.
+trained for {plan.steps} steps on procedural shapes on a CPU, without pretrained weights and without
+Pix2Vox's refiner, where the paper trains its models to convergence on ShapeNet. Absolute numbers are
+therefore not comparable with the paper's; the claims concern differences, which is what the verdicts
+test.
 """

@@ -15,7 +15,7 @@ from pathlib import Path
 from typing import Any
 
 from volt3d.checkpoint import atomic_write_json
-from volt3d.paper.claims import _read, summarize, tolerance, verdicts
+from volt3d.paper.claims import _read, changes, ranking, summarize, tolerance, verdicts
 from volt3d.paper.plan import PaperPlan, RunSpec, estimate, plan_runs, plan_sizes
 from volt3d.paper.results import _md, compare_previous, document, environment, figures, tables
 
@@ -228,6 +228,8 @@ def write_results(plan: PaperPlan, runs: Sequence[RunSpec], data: dict, *, comma
     s["notes"] = [real_note] if real_note else []
     s["notes"] += compare_previous(s, _read(res / "paper.json"))
     s["plan"] = {k: v for k, v in dataclasses.asdict(plan).items() if k != "progress"}
+    s["ranking"] = ranking(s)
+    s["changes"] = changes(s, _read(Path(plan.previous) / "paper.json") if plan.previous else None)
     t = tables(plan, s, evals)
     claims_md = _md(["claim", "statement", "verdict", "numbers"],
                     [[c["claim"], c["statement"], f"**{c['verdict']}**", c["text"]] for c in s["claims"]])
