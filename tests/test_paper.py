@@ -46,7 +46,8 @@ def test_quick_plan_writes_tables_claims_figures_and_document(quick):
     assert "Table 2" in tables and "Table 3" in tables and "Pix2Vox-A" in tables  # Table 1 lists the paper's
     doc = Path(plan.doc).read_text()
     assert saved["dataset"]["sha256"] in doc and "## Verdicts" in doc and "0.738" in doc  # the paper's EVolT
-    assert "](results/qualitative.png)" in doc
+    assert "](results/qualitative.png)" in doc and "In progress" not in doc and saved["missing"] == []
+    assert "## The paper's ranking, pair by pair" in doc and "## Every system against the shape priors" in doc
 
 
 def test_second_call_skips_finished_runs(quick, monkeypatch):

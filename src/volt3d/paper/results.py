@@ -330,6 +330,11 @@ def document(plan: PaperPlan, s: dict, t: dict[str, str], claims_md: str) -> str
     modified = " (working tree modified)" if env["tree_modified"] else ""
     figs = "\n\n".join(f"![{f[:-4]}]({rel}/{f})" for f in s["figures"])
     notes = "\n".join(f"- {x}" for x in s["notes"]) or "None."
+    missing = s.get("missing") or []
+    n_runs = len(plan_runs(plan))
+    status = (f"\n\n**In progress: {n_runs - len(missing)} of {n_runs} runs finished** (not yet: "
+              f"{', '.join(missing)}). What needs a missing run says \"not measured\"; rerun the command to "
+              "go on (finished runs are skipped, an interrupted one resumes)." if missing else "")
     prev = ""
     if plan.previous and plan.doc:
         prev_doc = os.path.relpath(Path(plan.previous).parent.parent / "docs" / "paper-results-v1.md",
@@ -348,7 +353,7 @@ every verdict is computed from these numbers. Commit `{env['commit']}`{modified}
 {env['machine']}; torch {env['torch']}. Measured work time **{tim['measured_wall_s'] / 60:.1f} min**
 over all sessions (estimate {tim['estimate_total_s'] / 60:.1f} min; budget {plan.budget_minutes:g} min);
 1-minute load average {_loads(tim)} at the stages' starts and ends. Data sha256 `{d['sha256']}`.
-Everything is in `{plan.results}/paper.json`. {prev}
+Everything is in `{plan.results}/paper.json`. {prev}{status}
 
 ## Verdicts
 

@@ -213,6 +213,7 @@ def write_results(plan: PaperPlan, runs: Sequence[RunSpec], data: dict, *, comma
     else:
         real_note = f"real R2N2 sample not found at {plan.real_root}: sim-to-real skipped"
     s = summarize(plan, runs)
+    s["missing"] = [r.name for r in runs if not (plan.run_dir(r.name) / "eval" / "results.json").is_file()]
     evals = {r.model: _read(plan.run_dir(r.name) / "eval" / "results.json") for r in runs if r.role == "main"}
     evals = {m: ev for m, ev in evals.items() if ev is not None}
     s["figures"] = figures(plan, s, evals)
