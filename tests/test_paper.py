@@ -3,6 +3,7 @@ verdict logic on synthetic numbers, the sizing, the reference numbers and the CL
 
 from __future__ import annotations
 
+import dataclasses
 import json
 from pathlib import Path
 
@@ -293,3 +294,18 @@ def test_only_runs_in_the_order_given(quick, monkeypatch):
         for r in paper.plan_runs(plan):
             (plan.run_dir(r.name) / "done.json").rename(plan.run_dir(r.name) / "paper-train.json")
     assert order == ["volt", "evolt"]
+
+
+def test_document_says_which_runs_are_not_finished(quick, monkeypatch, tmp_path):
+    plan, summary = quick
+    ev = plan.run_dir("volt") / "eval" / "results.json"
+    ev.rename(tmp_path / "volt-results.json")
+    monkeypatch.setattr("volt3d.paper.runner.figures", lambda *args: [])
+    partial = dataclasses.replace(plan, results=str(tmp_path / "res"), doc=str(tmp_path / "doc.md"))
+    try:
+        s = paper.write_results(partial, paper.plan_runs(partial), summary["dataset"])
+    finally:
+        (tmp_path / "volt-results.json").rename(ev)
+    doc = Path(partial.doc).read_text()
+    assert s["missing"] == ["volt"] and "**In progress: 1 of 2 runs finished** (not yet: volt)" in doc
+    assert {c["claim"]: c["verdict"] for c in s["claims"]}["C1"] == "not measured"
