@@ -191,12 +191,10 @@ def plan_sizes(plan: PaperPlan) -> dict[str, int]:
     """Objects per split the runs see: the subset's counts (or the whole set's split), test capped at
     ``test_per_category``."""
     k = len(plan.categories or range(13))
-    n = split_sizes(plan.per_category, 1)
-    if plan.subset is not None:
-        n = {s: min(n[s], plan.subset.get(s, n[s])) for s in n}
+    n = _generated(plan)
     if plan.test_per_category is not None:
-        n["test"] = min(n["test"], plan.test_per_category)
-    return {s: k * v for s, v in n.items()}
+        n["test"] = min(n["test"], k * plan.test_per_category)
+    return n
 
 
 def split_sizes(per_category: int, n_categories: int = 13) -> dict[str, int]:
