@@ -290,6 +290,8 @@ def test_only_runs_in_the_order_given(quick, monkeypatch):
         (plan.run_dir(r.name) / "paper-train.json").rename(plan.run_dir(r.name) / "done.json")
     try:
         paper.run_plan(plan, only=["volt", "evolt"])
+        assert order == ["volt", "evolt"]
+        paper.run_plan(plan, only=[])  # --report: nothing trained, the report written
     finally:
         for r in paper.plan_runs(plan):
             (plan.run_dir(r.name) / "done.json").rename(plan.run_dir(r.name) / "paper-train.json")

@@ -45,7 +45,7 @@ def _command(args: argparse.Namespace) -> str:
         if value is not None:
             parts += ["--" + key.replace("_", "-"), str(value)]
     parts += [f"--{k}" for k in ("quick",) if getattr(args, k)]
-    return shlex.join(parts + (["--only", *args.only] if args.only else []))
+    return shlex.join(parts)  # not --only or --report: the results are the plan's, whichever session ran what
 
 
 def cmd_paper(args: argparse.Namespace) -> int:
@@ -78,7 +78,7 @@ def cmd_paper(args: argparse.Namespace) -> int:
         for stage, seconds in est.items():
             print(f"  {stage:<24} {seconds / 60:6.1f} min")
         return 0
-    run_plan(plan, only=args.only, command=_command(args))
+    run_plan(plan, only=[] if args.report else args.only, command=_command(args))
     return 0
 
 
@@ -109,7 +109,11 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     p.add_argument("--steps", type=int, default=None, metavar="S",
                    help="optimiser steps per run instead of the budget's")
     p.add_argument("--only", nargs="+", default=None, metavar="NAME",
-                   help="execute only these runs now (see below); finished others still enter the tables")
+                   help="execute only these runs now, in this order (see below); finished others still "
+                        "enter the tables")
+    p.add_argument("--report", action="store_true",
+                   help="train and evaluate nothing: write the results and the document from the runs "
+                        "finished so far (the document says which are missing)")
     p.add_argument("--real-data", default="../shared/data/shapenet-r2n2-real", metavar="ROOT",
                    help="real ShapeNet objects in the R2N2 layout, scored only (default "
                         "../shared/data/shapenet-r2n2-real, beside the checkout; skipped if absent)")

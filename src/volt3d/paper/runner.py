@@ -154,14 +154,15 @@ class Progress:
 
 def run_plan(plan: PaperPlan, only: Sequence[str] | None = None, command: str = "volt3d paper") -> dict:
     """Execute ``plan`` (finished stages are skipped, an interrupted run resumes), then write the results
-    and the document. ``only``: the runs to execute now; finished others still enter the tables.
+    and the document. ``only``: the runs to execute now, in this order (``[]``: none, the report alone);
+    finished others still enter the tables.
     Returns the summary written to ``RESULTS/paper.json``."""
     runs = plan_runs(plan)
     unknown = sorted(set(only or ()) - {r.name for r in runs})
     if unknown:
         raise ValueError(f"--only: unknown runs {unknown}; this plan has {', '.join(r.name for r in runs)}")
     by_name = {r.name: r for r in runs}
-    todo = [by_name[n] for n in dict.fromkeys(only)] if only else runs  # in the order asked
+    todo = [by_name[n] for n in dict.fromkeys(only)] if only is not None else runs  # in the order asked
     est = estimate(plan)
     progress = Progress(plan, {k: v for k, v in est.items() if " " not in k or k.split(" ", 1)[1]
                                in {r.name for r in todo}}, len(todo))
