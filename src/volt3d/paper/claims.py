@@ -283,10 +283,11 @@ def changes(summary: dict, previous: dict | None) -> list[dict]:
                 f"{', '.join(f'{x:.3g}' for x in d1.get(m, [])[1:]) or '–'}" for m in ("evolt", "volt")) + "."
         elif k == "C3":
             g0, g1 = ((x.get("numbers") or {}).get("gain") or {} for x in (before, c))
-            why = ("IoU gain from 8 to 24 views, " + "; ".join(
-                f"{label(m)} then {g0[m]:+.3f}, now {g1[m]:+.3f}" for m in ("evolt", "volt", "pix2vox_a")
-                if m in g0 and m in g1) + f". Training views were {ptr.get('n_views_range')}, now "
-                f"{ntr.get('n_views_range')}.")
+            both = [m for m in ("evolt", "volt", "pix2vox_a") if m in g0 and m in g1]
+            why = (("IoU gain from 8 to 24 views, " + "; ".join(
+                f"{label(m)} then {g0[m]:+.3f}, now {g1[m]:+.3f}" for m in both) + ".") if both else
+                "Not measured now (it needs VolT, EVolT and Pix2Vox-A).") + (
+                f" Training views were {ptr.get('n_views_range')}, now {ntr.get('n_views_range')}.")
         elif k == "C4":
             why = "Parameter counts do not depend on training: unchanged by construction."
         else:
