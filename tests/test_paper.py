@@ -219,7 +219,11 @@ def test_cli_dry_run_and_help(capsys):
     assert "14 runs of" in out and "train pix2vox_pp_a" in out and "eval evolt-seed1" in out
     with pytest.raises(SystemExit):
         main(["paper", "--help"])
-    assert "--budget-minutes" in capsys.readouterr().out
+    help_text = " ".join(capsys.readouterr().out.split())  # argparse wraps to the terminal width
+    assert "--budget-minutes" in help_text
+    plan = paper.PaperPlan()  # the defaults the help names
+    assert f"default {plan.data_root};" in help_text and f"default {plan.per_category}," in help_text
+    assert f"default {plan.budget_minutes:g}: {plan.steps:,} steps" in help_text
 
 
 def test_ranking_per_pair_against_the_noise():

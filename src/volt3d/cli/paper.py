@@ -49,7 +49,12 @@ def _command(args: argparse.Namespace) -> str:
 
 
 def cmd_paper(args: argparse.Namespace) -> int:
-    from volt3d.paper import paper_plan, plan_runs, quick_plan, run_plan
+    from volt3d.paper import PaperPlan, paper_plan, plan_runs, quick_plan, run_plan
+
+    for key in ("data_root", "budget_minutes", "per_category"):
+        arg = "data" if key == "data_root" else key
+        if getattr(args, arg) is None:
+            setattr(args, arg, getattr(PaperPlan, key))
 
     fields = dict(out=args.out, results=args.results, doc=args.doc or None, real_root=args.real_data,
                   progress=not args.quiet)  # its stage lines are a log: kept when not a terminal
@@ -84,8 +89,6 @@ def cmd_paper(args: argparse.Namespace) -> int:
 
 def register(subparsers: argparse._SubParsersAction) -> None:
     """Add ``volt3d paper``."""
-    from volt3d.paper.plan import PaperPlan
-
     p = subparsers.add_parser("paper", help="reproduce the paper's tables, figures and claims (make paper)",
                               description=DESCRIPTION, epilog=EPILOG,
                               formatter_class=argparse.RawDescriptionHelpFormatter)
@@ -96,16 +99,17 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     p.add_argument("--doc", default="docs/paper-results.md", metavar="FILE.md",
                    help="the document with our numbers beside the paper's (default docs/paper-results.md; "
                         "'' for none)")
-    p.add_argument("--data", default=PaperPlan.data_root, metavar="ROOT",
-                   help=f"the procedural data (default {PaperPlan.data_root}; generated there if absent, "
+    # Defaults None: the plan's own (volt3d.paper.PaperPlan), read when the command runs, so that building
+    # the parser imports nothing heavy.
+    p.add_argument("--data", default=None, metavar="ROOT",
+                   help="the procedural data (default data/procedural-13-v2; generated there if absent, "
                         "about 35 min on two cores, outside the budget)")
-    p.add_argument("--budget-minutes", type=float, default=PaperPlan.budget_minutes, metavar="M",
+    p.add_argument("--budget-minutes", type=float, default=None, metavar="M",
                    help="time for the whole reproduction on two idle cores, over as many sessions as it "
-                        f"takes; sets the steps per run (default {PaperPlan.budget_minutes:g}: "
-                        f"{PaperPlan.steps} steps)")
-    p.add_argument("--per-category", type=int, default=PaperPlan.per_category, metavar="N",
-                   help=f"objects per category of the set the data is drawn from (default "
-                        f"{PaperPlan.per_category}, ShapeNet's size; its split places each object)")
+                        "takes; sets the steps per run (default 360: 2,000 steps)")
+    p.add_argument("--per-category", type=int, default=None, metavar="N",
+                   help="objects per category of the set the data is drawn from (default 2858, ShapeNet's "
+                        "size; its split places each object)")
     p.add_argument("--steps", type=int, default=None, metavar="S",
                    help="optimiser steps per run instead of the budget's")
     p.add_argument("--only", nargs="+", default=None, metavar="NAME",
