@@ -290,15 +290,9 @@ def test_only_runs_in_the_order_given(quick, monkeypatch):
     monkeypatch.setattr("volt3d.paper.runner.train_run", lambda plan, run, cap=None: order.append(run.name))
     monkeypatch.setattr("volt3d.paper.runner.evaluate_run", lambda plan, run, **kw: None)
     monkeypatch.setattr("volt3d.paper.runner.write_results", lambda *a, **kw: {})
-    for r in paper.plan_runs(plan):
-        (plan.run_dir(r.name) / "paper-train.json").rename(plan.run_dir(r.name) / "done.json")
-    try:
-        paper.run_plan(plan, only=["volt", "evolt"])
-        assert order == ["volt", "evolt"]
-        paper.run_plan(plan, only=[])  # --report: nothing trained, the report written
-    finally:
-        for r in paper.plan_runs(plan):
-            (plan.run_dir(r.name) / "done.json").rename(plan.run_dir(r.name) / "paper-train.json")
+    paper.run_plan(plan, only=["volt", "evolt"])  # train_run is called for finished runs too (it skips them)
+    assert order == ["volt", "evolt"]
+    paper.run_plan(plan, only=[])  # --report: nothing trained, the report written
     assert order == ["volt", "evolt"]
 
 
