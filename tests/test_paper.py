@@ -309,3 +309,94 @@ def test_document_says_which_runs_are_not_finished(quick, monkeypatch, tmp_path)
     doc = Path(partial.doc).read_text()
     assert s["missing"] == ["volt"] and "**In progress: 1 of 2 runs finished** (not yet: volt)" in doc
     assert {c["claim"]: c["verdict"] for c in s["claims"]}["C1"] == "not measured"
+
+
+def _fresh_machine(plan, tmp_path):
+    """The plan as a fresh clone sees it: the committed results (with their run records), no run
+    directories and no work log."""
+    import shutil
+
+    res = tmp_path / "results"
+    shutil.copytree(plan.results, res)
+    out, doc = str(tmp_path / "runs"), str(tmp_path / "doc.md")
+    return dataclasses.replace(plan, out=out, results=str(res), doc=doc)
+
+
+def test_records_let_a_fresh_machine_skip_and_report_finished_runs(quick, monkeypatch, tmp_path):
+    plan, summary = quick
+    for run in paper.plan_runs(plan):  # the records the run saved: its marker, metrics and evaluations
+        rec = Path(plan.results) / "runs" / run.name
+        for f in ("paper-train.json", "metrics.jsonl", "eval/results.json", "real/results.json"):
+            assert (rec / f).read_bytes() == (plan.run_dir(run.name) / f).read_bytes(), (run.name, f)
+        origin = json.loads((rec / "record.json").read_text())
+        assert origin["data_sha256"] == summary["dataset"]["sha256"] and len(origin["commit"]) >= 7
+    fresh = _fresh_machine(plan, tmp_path)
+
+    def refuse(*args, **kwargs):
+        raise AssertionError("a recorded run was trained or evaluated again")
+
+    monkeypatch.setattr("volt3d.engine.train", refuse)
+    monkeypatch.setattr("volt3d.evaluation.evaluate", refuse)
+    again = paper.run_plan(fresh)
+    assert again["iou"] == summary["iou"] and again["real"] == summary["real"] and again["missing"] == []
+    assert again["divergence"] == summary["divergence"]  # from the recorded analysis, no model here
+    assert again["timing"]["stages_s"]["train volt"] == summary["timing"]["stages_s"]["train volt"]
+    assert not any(fresh.run_dir(r.name).joinpath("checkpoints").exists() for r in paper.plan_runs(fresh))
+    # no model on this machine: the figures that need one are the ones made where the runs trained
+    assert "qualitative.png" in again["figures"]
+    assert not any(f.startswith("qualitative-") for f in again["figures"])
+    doc = Path(fresh.doc).read_text()
+    assert f"commit {summary['environment']['commit'][:7]}" in doc  # the runs table names where each ran
+
+
+def test_records_on_other_data_bytes_are_refused(quick, tmp_path):
+    plan, _ = quick
+    fresh = _fresh_machine(plan, tmp_path)
+    origin = Path(fresh.results) / "runs" / "volt" / "record.json"
+    o = json.loads(origin.read_text())
+    origin.write_text(json.dumps({**o, "data_sha256": "0" * 64}))
+    with pytest.raises(ValueError, match=r"volt.*recorded on data sha256 000000000000… but"):
+        paper.run_plan(fresh, only=[])
+    assert not (Path(fresh.out) / "volt" / "eval").exists()  # nothing restored from a refused record
+
+
+def test_figures_draw_only_the_models_on_this_machine(quick, tmp_path):
+    plan, summary = quick
+    fresh = _fresh_machine(plan, tmp_path)
+    import shutil
+
+    # evolt's run directory is here with its checkpoint; volt's is restored from its record only
+    shutil.copytree(plan.run_dir("evolt"), fresh.run_dir("evolt"))
+    s = paper.run_plan(fresh, only=[])
+    assert "qualitative-evolt.png" in s["figures"] and "qualitative.png" in s["figures"]
+    assert (Path(fresh.results) / "qualitative-evolt.png").is_file() and "sim2real-evolt.png" in s["figures"]
+
+
+def test_restore_script_rebuilds_records_from_a_summary(quick, tmp_path):
+    import importlib.util
+
+    plan, summary = quick
+    path = Path(__file__).resolve().parents[1] / "experiments" / "restore_paper_records.py"
+    spec = importlib.util.spec_from_file_location("restore_paper_records", path)
+    mod = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(mod)
+    saved = json.loads((Path(plan.results) / "paper.json").read_text())
+    built = mod.build(saved, "paper.json at abc1234")
+    assert set(built) == {"volt", "evolt"}
+    ev = built["volt"]["eval/results.json"]
+    assert {int(v): x["iou"] for v, x in ev["per_view"].items()} == summary["iou"]["volt"]
+    assert ev["per_view"]["3"]["per_category"] == saved["per_category"]["volt"]
+    assert built["evolt"]["paper-train.json"] == saved["training"]["evolt"]
+    steps = [r["step"] for r in built["evolt"]["metrics.jsonl"]]
+    assert steps == sorted(map(int, saved["val_curves"]["evolt"]))
+
+
+def test_cli_time_cap_zero_means_no_cap(monkeypatch, tmp_path):
+    seen = []
+    monkeypatch.setattr(paper, "run_plan", lambda plan, only=None, command="": seen.append((plan, command)))
+    out = str(tmp_path / "runs")
+    assert main(["paper", "--out", out, "--report", "--time-cap", "0"]) == 0
+    assert main(["paper", "--out", out, "--report"]) == 0
+    assert main(["paper", "--out", out, "--report", "--time-cap", "3"]) == 0
+    assert [p.time_cap for p, _ in seen] == [None, paper.PaperPlan.time_cap, 3.0]
+    assert "--time-cap 0.0" in seen[0][1] and "--time-cap" not in seen[1][1]

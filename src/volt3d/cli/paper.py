@@ -39,7 +39,7 @@ def _command(args: argparse.Namespace) -> str:
     parts = ["volt3d", "paper"]
     keys = ("out", "results", "doc", "steps", "real_data") + (() if args.quick else
                                                                ("data", "budget_minutes", "per_category",
-                                                                "workers"))
+                                                                "workers", "time_cap"))
     for key in keys:
         value = getattr(args, key)
         if value is not None:
@@ -61,8 +61,9 @@ def cmd_paper(args: argparse.Namespace) -> int:
     if args.quick:
         plan = quick_plan(**fields, **({"steps": args.steps} if args.steps else {}))
     else:
+        cap = {} if args.time_cap is None else {"time_cap": args.time_cap or None}
         plan = paper_plan(budget_minutes=args.budget_minutes, per_category=args.per_category,
-                          steps=args.steps, workers=args.workers, data_root=args.data, **fields)
+                          steps=args.steps, workers=args.workers, data_root=args.data, **cap, **fields)
     if args.measure_costs:
         import torch
 
@@ -112,6 +113,11 @@ def register(subparsers: argparse._SubParsersAction) -> None:
                         "size; its split places each object)")
     p.add_argument("--steps", type=int, default=None, metavar="S",
                    help="optimiser steps per run instead of the budget's")
+    p.add_argument("--time-cap", type=float, default=None, metavar="X",
+                   help="stop a run after X times its planned time (default 1.5); 0: no cap. The plan is "
+                        "timed by a cost table measured with native bf16: on a machine without it (training "
+                        "falls back to fp32, about 2x slower) use 0, or the cap stops runs early and, since "
+                        "the LR schedule follows the elapsed fraction of the cap, changes their schedule")
     p.add_argument("--only", nargs="+", default=None, metavar="NAME",
                    help="execute only these runs now, in this order (see below); finished others still "
                         "enter the tables")

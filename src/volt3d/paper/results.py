@@ -30,6 +30,7 @@ from volt3d.paper.plan import (
     plan_sizes,
 )
 from volt3d.paper.priors import PRIOR_NAMES
+from volt3d.paper.records import has_checkpoint
 
 
 def _md(header: Sequence[str], rows: Sequence[Sequence[Any]]) -> str:
@@ -113,12 +114,22 @@ def tables(plan: PaperPlan, s: dict, evals: dict[str, dict]) -> dict[str, str]:
                           f"F seed {n['seeds'][1]}", "|ΔF|"],
                          [[v, *n["iou"][v], abs(n["iou"][v][0] - n["iou"][v][1]), *n["fscore"][v],
                            abs(n["fscore"][v][0] - n["fscore"][v][1])] for v in n["iou"]])
-    t["training"] = _md(["run", "steps", "stopped by", "training min", "time cap min"], [
+    t["training"] = _md(["run", "steps", "stopped by", "training min", "time cap min", "recorded by"], [
         [name, (i or {}).get("steps"), (i or {}).get("stopped"),
          round(i["train_s"] / 60, 1) if i and i.get("train_s") else None,
-         round(i["time_cap_minutes"], 1) if i and i.get("time_cap_minutes") else None]
+         round(i["time_cap_minutes"], 1) if i and i.get("time_cap_minutes") else None,
+         _origin((s.get("origins") or {}).get(name))]
         for name, i in s["training"].items()])
     return t
+
+
+def _origin(o: dict | None) -> str:
+    """A run record's source (``volt3d.paper.records``) in a few words."""
+    if not o:
+        return "–"
+    if o.get("restored_from"):
+        return o["restored_from"]
+    return f"commit {str(o.get('commit', '?'))[:7]}, {o.get('date', '?')}"
 
 
 def _against_priors(s: dict, models: Sequence[str], v: int) -> str:
@@ -234,26 +245,35 @@ def figures(plan: PaperPlan, s: dict, evals: dict[str, dict]) -> list[str]:
         made.append("bars.png")
     if plot_depth(s, res / "depth.png"):
         made.append("depth.png")
-    ckpt = {m: plan.run_dir(m) / "checkpoints" / "best" for m in evals}
+    # Only the runs whose checkpoints are on this machine can be drawn: a run restored from its record
+    # (volt3d.paper.records, finished on another machine) keeps the figures made where it ran.
+    ckpt = {m: plan.run_dir(m) / "checkpoints" / "best" for m in evals if has_checkpoint(plan, m)}
     weights = {m: c / "model.safetensors" for m, c in ckpt.items()}
     loaded = {m: (label(m), *load_model(c)) for m, c in ckpt.items()}
-    pair = [m for m in ("volt", "evolt") if m in loaded]
-    if pair:
-        aj = res / "analysis.json"
-        if not _fresh(aj, [weights[m] for m in pair]):
-            analyze([loaded[m] for m in pair], plan.data, res, n_objects=plan.analysis_objects,
-                    n_views=max(plan.views), qualitative_objects=0)
+    have = [m for m in ("volt", "evolt") if m in evals]
+    pair = [m for m in have if m in loaded]
+    aj = res / "analysis.json"
+    if pair and pair == have and not _fresh(aj, [weights[m] for m in pair]):
+        analyze([loaded[m] for m in pair], plan.data, res, n_objects=plan.analysis_objects,
+                n_views=max(plan.views), qualitative_objects=0)
+    if have and aj.is_file():
         a = json.loads(aj.read_text())
-        s["divergence"] = {m: a["models"][label(m)]["divergence"]["mean"] for m in pair
+        s["divergence"] = {m: a["models"][label(m)]["divergence"]["mean"] for m in have
                            if (a["models"].get(label(m)) or {}).get("divergence")}
         made += [f for f in ("divergence.png", "divergence_kde.png", "attention.png") if (res / f).is_file()]
-    for name, root, views in (("qualitative.png", plan.data, plan.qualitative_views),
-                              ("sim2real.png", Path(plan.real_root) if plan.real_root else None,
+    # One figure of every system when all are here; otherwise the full figure made earlier (if any) stays
+    # and the systems here get their own, named after them.
+    part = "" if set(loaded) == set(evals) else "-" + "-".join(loaded)
+    for stem, root, views in (("qualitative", plan.data, plan.qualitative_views),
+                              ("sim2real", Path(plan.real_root) if plan.real_root else None,
                                (min(24, max(plan.views)),))):
         if root is None or not (root / "ShapeNet.json").is_file():
             continue
-        if _fresh(res / name, list(weights.values())) or plot_reconstructions(
-                list(loaded.values()), root, res / name, views):
+        if part and (res / f"{stem}.png").is_file():
+            made.append(f"{stem}.png")
+        name = f"{stem}{part}.png"
+        if loaded and (_fresh(res / name, list(weights.values())) or plot_reconstructions(
+                list(loaded.values()), root, res / name, views)):
             made.append(name)
     return made
 

@@ -15,6 +15,7 @@ from pathlib import Path
 from typing import Any
 
 from volt3d.checkpoint import atomic_write_json
+from volt3d.paper import records
 from volt3d.paper.claims import _read, changes, ranking, summarize, tolerance, verdicts
 from volt3d.paper.plan import PaperPlan, RunSpec, estimate, plan_runs, plan_sizes
 from volt3d.paper.results import _md, compare_previous, document, environment, figures, tables
@@ -166,7 +167,9 @@ def run_plan(plan: PaperPlan, only: Sequence[str] | None = None, command: str = 
     est = estimate(plan)
     progress = Progress(plan, {k: v for k, v in est.items() if " " not in k or k.split(" ", 1)[1]
                                in {r.name for r in todo}}, len(todo))
-    state_path = Path(plan.out) / "paper-state.json"
+    Path(plan.out).mkdir(parents=True, exist_ok=True)
+    records.restore_state(plan)  # a fresh machine: the work log of the earlier sessions, from the record
+    state_path = Path(plan.out) / records.STATE
     state = json.loads(state_path.read_text()) if state_path.is_file() else {"stages": {}}
 
     def stage(name: str, fn, k: int | None = None, done: bool = False):
@@ -179,10 +182,13 @@ def run_plan(plan: PaperPlan, only: Sequence[str] | None = None, command: str = 
             # the 1-minute load average as the stage began and ended, per session (a resumed stage adds one)
             state.setdefault("load", {}).setdefault(name, []).append([load0, _load()])
             atomic_write_json(state_path, state)
+            records.save_state(plan)
         return value
 
-    Path(plan.out).mkdir(parents=True, exist_ok=True)
     data = stage("data", lambda: prepare_data(plan))
+    back = records.restore(plan, runs, data["sha256"])  # runs finished on another machine: skipped here
+    if back and plan.progress:
+        print(f"[volt3d paper] restored from {Path(plan.results) / 'runs'}: {', '.join(back)}", flush=True)
     for k, run in enumerate(todo, 1):
         d = plan.run_dir(run.name)
         cap = est[f"train {run.name}"] / 60 * plan.time_cap if plan.time_cap else None
@@ -190,13 +196,27 @@ def run_plan(plan: PaperPlan, only: Sequence[str] | None = None, command: str = 
               done=(d / "paper-train.json").is_file())
         stage(f"eval {run.name}", lambda run=run: evaluate_run(plan, run), k,
               done=(d / "eval" / "results.json").is_file())
+        records.save(plan, run, origin(data))
     summary = stage("report", lambda: write_results(plan, runs, data, command=command, stages=state["stages"],
                                                     started=time.perf_counter(), loads=state.get("load")))
+    for run in runs:  # the real-object evaluations the report stage added
+        records.save(plan, run, origin(data))
     if plan.progress:
         doc = f", document {plan.doc}" if plan.doc else ""
         print(f"[volt3d paper] finished; {sum(state['stages'].values()) / 60:.1f} min of work in all "
               f"sessions; results in {plan.results}{doc}", flush=True)
     return summary
+
+
+def origin(data: dict) -> dict:
+    """What a run record names as its source: commit, date, machine and the data's sha256."""
+    from volt3d.fast import bf16_supported
+
+    env = environment("")
+    return {"commit": env["commit"], "tree_modified": env["tree_modified"], "date": env["date"],
+            "machine": env["machine"], "torch": env["torch"],
+            "precision": "bf16 autocast" if bf16_supported() else "fp32 (no native bf16 on this CPU)",
+            "data_sha256": data.get("sha256")}
 
 
 def write_results(plan: PaperPlan, runs: Sequence[RunSpec], data: dict, *, command: str = "volt3d paper",
@@ -217,6 +237,7 @@ def write_results(plan: PaperPlan, runs: Sequence[RunSpec], data: dict, *, comma
     s["missing"] = [r.name for r in runs if not (plan.run_dir(r.name) / "eval" / "results.json").is_file()]
     evals = {r.model: _read(plan.run_dir(r.name) / "eval" / "results.json") for r in runs if r.role == "main"}
     evals = {m: ev for m, ev in evals.items() if ev is not None}
+    s["origins"] = {r.name: records.origin_of(plan, r.name) for r in runs}
     s["figures"] = figures(plan, s, evals)
     s["claims"] = verdicts(s)
     s["noise_tolerance"] = dict(zip(("value", "source"), tolerance(s), strict=True))
