@@ -39,11 +39,11 @@ def _command(args: argparse.Namespace) -> str:
     parts = ["volt3d", "paper"]
     keys = ("out", "results", "doc", "steps", "real_data") + (() if args.quick else
                                                                ("data", "budget_minutes", "per_category",
-                                                                "workers", "time_cap"))
+                                                                "workers", "time_cap", "accept_data"))
     for key in keys:
         value = getattr(args, key)
         if value is not None:
-            parts += ["--" + key.replace("_", "-"), str(value)]
+            parts += ["--" + key.replace("_", "-"), *map(str, value if isinstance(value, list) else [value])]
     parts += [f"--{k}" for k in ("quick",) if getattr(args, k)]
     return shlex.join(parts)  # not --only or --report: the results are the plan's, whichever session ran what
 
@@ -62,6 +62,7 @@ def cmd_paper(args: argparse.Namespace) -> int:
         plan = quick_plan(**fields, **({"steps": args.steps} if args.steps else {}))
     else:
         cap = {} if args.time_cap is None else {"time_cap": args.time_cap or None}
+        cap |= {"accept_data": tuple(args.accept_data)} if args.accept_data else {}
         plan = paper_plan(budget_minutes=args.budget_minutes, per_category=args.per_category,
                           steps=args.steps, workers=args.workers, data_root=args.data, **cap, **fields)
     if args.measure_costs:
@@ -118,6 +119,10 @@ def register(subparsers: argparse._SubParsersAction) -> None:
                         "timed by a cost table measured with native bf16: on a machine without it (training "
                         "falls back to fp32, about 2x slower) use 0, or the cap stops runs early and, since "
                         "the LR schedule follows the elapsed fraction of the cap, changes their schedule")
+    p.add_argument("--accept-data", nargs="+", default=None, metavar="SHA256",
+                   help="count run records made on data with these checksums (or prefixes) as made on this "
+                        "data, e.g. the same generator on another CPU; without it such a record is refused. "
+                        "The document names the runs and both checksums")
     p.add_argument("--only", nargs="+", default=None, metavar="NAME",
                    help="execute only these runs now, in this order (see below); finished others still "
                         "enter the tables")

@@ -135,6 +135,8 @@ class PaperPlan:
     results: str = "results/paper"
     doc: str | None = "docs/paper-results.md"
     previous: str | None = "results/paper-v1"  # the first run's results: each verdict is compared with it
+    # data checksums (or prefixes) whose run records count as made on this plan's data (records.restore)
+    accept_data: tuple[str, ...] = ()
     real_root: str | None = None
     data_root: str | None = "data/procedural-13-v2"  # the dataset (made there if absent); None: OUT/data
     per_category: int = 2858  # objects per category of the set the data is drawn from (the large set's size)

@@ -62,8 +62,11 @@ def origin_of(plan: PaperPlan, name: str) -> dict | None:
 
 def restore(plan: PaperPlan, runs: Iterable[RunSpec], data_sha256: str | None) -> list[str]:
     """Copy into each run directory the recorded files it lacks (files it has are never overwritten).
-    A record made on other data bytes than ``data_sha256`` is an error naming it: its numbers would be
-    mixed with runs on these bytes. Returns the names of the runs something was restored for."""
+    A record made on other data bytes than ``data_sha256`` is an error naming it (its numbers would be
+    mixed with runs on these bytes) unless its checksum starts with one of ``plan.accept_data``: the
+    caller's statement that those bytes count as the same data (e.g. the same generator on another CPU,
+    whose renders differ in rounding); :func:`other_data` lists such runs for the document.
+    Returns the names of the runs something was restored for."""
     restored = []
     for run in runs:
         r, d = record_dir(plan, run.name), plan.run_dir(run.name)
@@ -71,10 +74,12 @@ def restore(plan: PaperPlan, runs: Iterable[RunSpec], data_sha256: str | None) -
             continue
         origin = origin_of(plan, run.name) or {}
         recorded = origin.get("data_sha256")
-        if data_sha256 and recorded and recorded != data_sha256:
+        accepted = any(recorded.startswith(a) for a in plan.accept_data) if recorded else False
+        if data_sha256 and recorded and recorded != data_sha256 and not accepted:
             raise ValueError(f"{r / ORIGIN}: run {run.name!r} was recorded on data sha256 {recorded[:12]}… "
                              f"but {plan.data} has {data_sha256[:12]}…; regenerate the data or delete {r} to "
-                             "train the run again")
+                             "train the run again (or pass --accept-data with its checksum if the bytes "
+                             "count as the same data)")
         missing = [f for f in RECORD_FILES if (r / f).is_file() and not (d / f).is_file()]
         for f in missing:
             _copy_if_changed(r / f, d / f)
@@ -100,3 +105,13 @@ def restore_state(plan: PaperPlan) -> bool:
 
 def has_checkpoint(plan: PaperPlan, name: str) -> bool:
     return (plan.run_dir(name) / "checkpoints" / "best" / "model.safetensors").is_file()
+
+
+def other_data(plan: PaperPlan, runs: Iterable[RunSpec], data_sha256: str | None) -> dict[str, str]:
+    """``{run: data sha256}`` of the recorded runs made on other bytes than ``data_sha256``."""
+    out = {}
+    for run in runs:
+        recorded = (origin_of(plan, run.name) or {}).get("data_sha256")
+        if recorded and data_sha256 and recorded != data_sha256:
+            out[run.name] = recorded
+    return out

@@ -129,7 +129,8 @@ def _origin(o: dict | None) -> str:
         return "–"
     if o.get("restored_from"):
         return o["restored_from"]
-    return f"commit {str(o.get('commit', '?'))[:7]}, {o.get('date', '?')}"
+    precision = f", {o['precision']}" if o.get("precision") else ""
+    return f"commit {str(o.get('commit', '?'))[:7]}, {o.get('date', '?')}{precision}"
 
 
 def _against_priors(s: dict, models: Sequence[str], v: int) -> str:
@@ -462,6 +463,13 @@ Scored only: no run trained on them or was chosen with them.
 {t.get('noise', 'No seed repeat finished.')}
 
 ## Runs
+
+Each finished run's marker, metrics log and evaluations are kept in `{plan.results}/runs/NAME/` (committed;
+`volt3d.paper.records`), so that a session on a fresh machine skips the runs finished elsewhere and still
+reports them; "recorded by" says where each ran. A record rebuilt from an earlier summary holds only what
+that summary kept (its other cells read "–"). A figure that needs a model is drawn only where the model's
+checkpoint is: a file named `qualitative-NAMES.png` or `sim2real-NAMES.png` shows the systems trained in a
+later session than the figure without a suffix.
 
 {t['training']}
 

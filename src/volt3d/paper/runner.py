@@ -238,6 +238,7 @@ def write_results(plan: PaperPlan, runs: Sequence[RunSpec], data: dict, *, comma
     evals = {r.model: _read(plan.run_dir(r.name) / "eval" / "results.json") for r in runs if r.role == "main"}
     evals = {m: ev for m, ev in evals.items() if ev is not None}
     s["origins"] = {r.name: records.origin_of(plan, r.name) for r in runs}
+    s["other_data"] = records.other_data(plan, runs, data.get("sha256"))
     s["figures"] = figures(plan, s, evals)
     s["claims"] = verdicts(s)
     s["noise_tolerance"] = dict(zip(("value", "source"), tolerance(s), strict=True))
@@ -250,6 +251,12 @@ def write_results(plan: PaperPlan, runs: Sequence[RunSpec], data: dict, *, comma
     s["dataset"], s["environment"] = data, environment(command)
     s["notes"] = [real_note] if real_note else []
     s["notes"] += compare_previous(s, _read(res / "paper.json"))
+    if s["other_data"]:
+        shas = sorted(set(s["other_data"].values()))
+        s["notes"].append(
+            f"runs {', '.join(s['other_data'])} were recorded on data with sha256 "
+            f"{', '.join(x[:12] + '…' for x in shas)}, not this report's {data['sha256'][:12]}…; they were "
+            f"accepted as the same data (--accept-data): their numbers were measured on those bytes")
     s["plan"] = {k: v for k, v in dataclasses.asdict(plan).items() if k != "progress"}
     s["ranking"] = ranking(s)
     s["changes"] = changes(s, _read(Path(plan.previous) / "paper.json") if plan.previous else None)
