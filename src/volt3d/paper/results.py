@@ -408,7 +408,8 @@ views.
   [recipe.md](recipe.md)), **{plan.steps} optimiser steps**: batch {tr['batch_size']}, training views drawn
   uniformly from {tr['n_views_range']} per step, AdamW lr {tr['lr']} (β 0.9 / 0.999, weight decay
   {tr['weight_decay']}), {tr['warmup_steps']} warm-up steps then cosine, gradient clip {tr['grad_clip']},
-  loss {tr['loss']}, horizontal flip {flip}, bf16 autocast, channels-last; best checkpoint by val IoU at
+  loss {tr['loss']}, horizontal flip {flip}, bf16 autocast where the CPU has native bf16 (else fp32; the
+  runs table says which), channels-last; best checkpoint by val IoU at
   {tr['val_views']} views. The budget is the same number of steps, not of minutes: every model sees the
   same data and a rerun trains the same runs on any machine. Time cap per run: {cap} ("stopped by"
   `time_budget` below would mean a run ended early).

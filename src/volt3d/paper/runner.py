@@ -256,7 +256,8 @@ def write_results(plan: PaperPlan, runs: Sequence[RunSpec], data: dict, *, comma
         s["notes"].append(
             f"runs {', '.join(s['other_data'])} were recorded on data with sha256 "
             f"{', '.join(x[:12] + '…' for x in shas)}, not this report's {data['sha256'][:12]}…; they were "
-            f"accepted as the same data (--accept-data): their numbers were measured on those bytes")
+            f"accepted as the same data (--accept-data): their numbers were measured on those bytes (the "
+            "same generator on another kind of CPU writes other last bits: docs/generator.md)")
     s["plan"] = {k: v for k, v in dataclasses.asdict(plan).items() if k != "progress"}
     s["ranking"] = ranking(s)
     s["changes"] = changes(s, _read(Path(plan.previous) / "paper.json") if plan.previous else None)
