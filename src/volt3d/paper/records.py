@@ -30,13 +30,15 @@ def record_dir(plan: PaperPlan, name: str) -> Path:
     return Path(plan.results) / "runs" / name
 
 
-def _copy_if_changed(src: Path, dst: Path) -> None:
+def _copy_if_changed(src: Path, dst: Path) -> bool:
+    """Copy ``src`` over ``dst`` (atomically) unless ``dst`` holds the same bytes; True if it copied."""
     if dst.is_file() and dst.read_bytes() == src.read_bytes():
-        return
+        return False
     dst.parent.mkdir(parents=True, exist_ok=True)
     tmp = dst.with_name(dst.name + ".tmp")
     shutil.copyfile(src, tmp)
     tmp.replace(dst)
+    return True
 
 
 def save(plan: PaperPlan, run: RunSpec, origin: dict) -> list[str]:
@@ -44,11 +46,7 @@ def save(plan: PaperPlan, run: RunSpec, origin: dict) -> list[str]:
     not rewritten) and write ``record.json`` (``origin``: commit, date, machine, data sha256) when a file
     changed or none exists. Returns the files copied."""
     d, r = plan.run_dir(run.name), record_dir(plan, run.name)
-    copied = []
-    for f in RECORD_FILES:
-        if (d / f).is_file() and not ((r / f).is_file() and (r / f).read_bytes() == (d / f).read_bytes()):
-            _copy_if_changed(d / f, r / f)
-            copied.append(f)
+    copied = [f for f in RECORD_FILES if (d / f).is_file() and _copy_if_changed(d / f, r / f)]
     if copied or (r.is_dir() and not (r / ORIGIN).is_file()):
         files = sorted(f for f in RECORD_FILES if (r / f).is_file())
         atomic_write_json(r / ORIGIN, {**origin, "files": files})
