@@ -283,6 +283,16 @@ def write_doc(record: dict, doc: Path) -> None:
     doc.write_text("\n".join(lines) + "\n")
 
 
+def started_from(shipped: dict, data_sha: str, step: int) -> dict:
+    """What the model the fine-tune started from was, from the shipped model's ``pretrained`` record. Shipping
+    the same run again finds this run's own model in the package (same data, same step): it keeps the
+    ``started_from`` that model already names, instead of naming itself as its start."""
+    if shipped.get("started_from") and shipped.get("step") == step and \
+            (shipped.get("data") or {}).get("sha256") == data_sha:
+        return shipped["started_from"]
+    return {k: shipped[k] for k in ("name", "data", "recipe", "step") if k in shipped}
+
+
 def cmd_ship(args) -> int:
     """Put ``checkpoints/best`` into the package as ``--name`` and write its card (docs/pretrained.md),
     from the report's record. The meta's ``pretrained.data`` names the set whose split the model was
@@ -297,7 +307,9 @@ def cmd_ship(args) -> int:
         raise SystemExit(f"{args.run}: run `report` first")
     best = args.run / "checkpoints" / "best"
     meta = json.loads((best / "meta.json").read_text())
-    start = load_meta(record["init_from"]).get("pretrained", {"name": record["init_from"]})
+    data_sha = record.get("data_sha256") or dataset_checksum(args.data)
+    start = started_from(load_meta(record["init_from"]).get("pretrained", {"name": record["init_from"]}),
+                         data_sha, meta["step"])
     meta["config"].update(
         data_root="DATA",
         split_file=None,
@@ -313,10 +325,10 @@ def cmd_ship(args) -> int:
             "per_category": n,
             "seed": seed,
             "generator": {"shapes": "v2", "materials": "v2"},
-            "sha256": record.get("data_sha256") or dataset_checksum(args.data),
+            "sha256": data_sha,
             "split": record["split"],
         },
-        "started_from": {k: start[k] for k in ("name", "data", "recipe", "step") if k in start},
+        "started_from": start,
         "recipe": record["recipe"],
         "step": meta["step"],
         "evaluations": record["evaluations"],

@@ -400,3 +400,54 @@ def test_cli_time_cap_zero_means_no_cap(monkeypatch, tmp_path):
     assert main(["paper", "--out", out, "--report", "--time-cap", "3"]) == 0
     assert [p.time_cap for p, _ in seen] == [None, paper.PaperPlan.time_cap, 3.0]
     assert "--time-cap 0.0" in seen[0][1] and "--time-cap" not in seen[1][1]
+
+
+def test_tree_modified_does_not_count_the_files_the_plan_writes(tmp_path):
+    """A resumed plan finds its own results changed by its earlier stages: that is not a modified tree."""
+    top = tmp_path
+    own = (top / "results" / "paper", top / "docs" / "paper-results.md")
+    mine = [" M results/paper/tables.md", "M  docs/paper-results.md",
+            "R  results/paper/a.png -> results/paper/b.png"]
+    assert not paper.changed_outside(mine, top, own)
+    assert paper.changed_outside([*mine, " M src/volt3d/engine.py"], top, own)
+    assert paper.changed_outside([" M docs/paper-results-v1.md"], top, own)  # a neighbour, not the file
+    assert not paper.changed_outside([], top, own)
+    env = paper.environment("volt3d paper", own=own)
+    assert isinstance(env["tree_modified"], bool) and env["command"] == "volt3d paper"
+
+
+def test_previous_results_on_other_bytes_are_named_and_not_compared():
+    s = {"training": {"volt": {"stopped": "time_budget", "steps": 900, "steps_planned": 1000}},
+         "dataset": {"sha256": "b" * 64}, "views": [1, 24], "iou": {"volt": {1: 0.30, 24: 0.55}},
+         "noise_tolerance": {"value": 0.01}}
+    same = {"dataset": {"sha256": "b" * 64}, "iou": {"volt": {"24": 0.50}}}
+    notes = paper.compare_previous(s, same)
+    assert "stopped by its time cap at step 900 of 1000" in notes[0]
+    assert "moved by at most 0.050" in notes[1] and "beyond the noise" in notes[1]
+    other = paper.compare_previous(s, {**same, "dataset": {"sha256": "a" * 64}})
+    assert len(other) == 2 and "aaaaaaaaaaaa… vs bbbbbbbbbbbb…" in other[1]
+    assert "not reported" in other[1] and not any("moved by" in n for n in other)
+
+
+def test_measure_costs_trains_in_fp32_where_bf16_is_emulated(monkeypatch):
+    """Emulated bf16 is many times slower than the fp32 the engine falls back to: the cost measured there
+    must be that of fp32, as training runs it."""
+    import torch
+
+    import volt3d.fast
+
+    seen = []
+    autocast = torch.autocast
+
+    def spy(*args, enabled=True, **kwargs):
+        seen.append(enabled)
+        return autocast(*args, enabled=enabled, **kwargs)
+
+    monkeypatch.setattr(torch, "autocast", spy)
+    monkeypatch.setattr(volt3d.fast, "bf16_supported", lambda device="cpu": False)
+    costs = paper.measure_costs(("evolt",), views=(1, 2), repeats=1)
+    assert seen and not any(seen)
+    assert 0 < costs["evolt"]["train_cpu_s"] < 60 and 0 < costs["evolt"]["infer_cpu_s"] < 5
+    seen.clear()
+    paper.measure_costs(("evolt",), views=(1, 2), repeats=1, bf16=True)
+    assert seen and all(seen)

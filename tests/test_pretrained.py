@@ -114,3 +114,30 @@ def test_evaluating_the_shipped_model_leaves_it_unchanged(fresh, tmp_path, monke
         and (tmp_path / "runs/pretrained/evolt-small/eval/results.json").is_file()
     )
     assert meta.read_bytes() == before
+
+
+def _fine_tune_v2():
+    import importlib.util
+
+    path = Path(__file__).resolve().parents[1] / "experiments" / "fine_tune_v2.py"
+    spec = importlib.util.spec_from_file_location("fine_tune_v2", path)
+    mod = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(mod)
+    return mod
+
+
+def test_the_shipped_model_names_the_model_it_started_from_not_itself():
+    """The v2 model was fine-tuned from the v1 model (30,000 steps on the v1 large set): its meta and card
+    name that model's data and step, and shipping the same run again keeps them (it once named itself)."""
+    pre = checkpoint.load_meta("evolt-small")["pretrained"]
+    start = pre["started_from"]
+    assert start["data"]["generator"] == {"shapes": "v1", "materials": "v1"}
+    assert start["data"]["sha256"] != pre["data"]["sha256"]
+    card = (Path(__file__).resolve().parents[1] / "docs" / "pretrained.md").read_text()
+    assert f"{start['step']:,} steps on the large procedural set of generator v1" in card
+    assert start["data"]["sha256"] in card
+
+    started_from = _fine_tune_v2().started_from
+    assert started_from(pre, pre["data"]["sha256"], pre["step"]) == start  # shipped again: kept
+    v1 = {**start, "test": {}, "card": "docs/pretrained.md"}
+    assert started_from(v1, pre["data"]["sha256"], pre["step"]) == start  # the first ship: v1's fields

@@ -68,11 +68,15 @@ def cmd_paper(args: argparse.Namespace) -> int:
     if args.measure_costs:
         import torch
 
+        from volt3d.fast import bf16_supported
         from volt3d.paper import INFER_CPU_S, TRAIN_CPU_S, measure_costs
 
         torch.set_num_threads(1)  # CPU seconds of one thread: what the cost table holds
+        bf16 = bf16_supported()
+        print(f"training steps in {'bf16 autocast' if bf16 else 'fp32 (no native bf16 on this CPU)'}; the "
+              "table in parentheses was measured in bf16 autocast", flush=True)
         print("| model | train CPU-s / step (table) | inference CPU-s / view (table) |\n|---|---|---|")
-        for name, c in measure_costs(plan.models).items():
+        for name, c in measure_costs(plan.models, bf16=bf16).items():
             print(f"| {name} | {c['train_cpu_s']:.3f} ({TRAIN_CPU_S.get(name)}) | {c['infer_cpu_s']:.4f} "
                   f"({INFER_CPU_S.get(name)}) |", flush=True)
         return 0

@@ -68,6 +68,7 @@ from volt3d.paper.plan import (
     steps_for_budget,
 )
 from volt3d.paper.results import (
+    changed_outside,
     compare_previous,
     document,
     environment,
@@ -91,9 +92,9 @@ from volt3d.paper.runner import (
 __all__ = ["ASSUMED_TOL", "CLAIMS", "DATA_FOUND_S", "DEPTHS", "FSCORE_CPU_S", "GENERATE_CPU_S", "INFER_CPU_S",
            "LOAD_CPU_S", "MIN_TOL", "PAPER_MODELS", "PAPER_PARAMS_M", "PAPER_RANKING", "PAPER_T2",
            "PAPER_T2_MODELS", "PAPER_T3", "PAPER_T3_VIEWS", "PaperPlan", "Progress", "REPORT_WALL_S",
-           "RunSpec", "SMALL_ENC_LAYERS", "TRAIN", "TRAIN_CPU_S", "WALL_PER_CPU_S", "changes",
-           "compare_previous", "count_params", "dataset_checksum", "document", "environment", "estimate",
-           "evaluate_run", "figures", "label", "measure_costs", "paper_plan", "paper_table2", "paper_table3",
-           "plan_runs", "plan_sizes", "plot_bars", "plot_depth", "plot_reconstructions", "prepare_data",
-           "quick_plan", "ranking", "run_config", "run_plan", "split_sizes", "steps_for_budget", "summarize",
-           "tables", "tolerance", "train_run", "verdicts", "write_results"]
+           "RunSpec", "SMALL_ENC_LAYERS", "TRAIN", "TRAIN_CPU_S", "WALL_PER_CPU_S", "changed_outside",
+           "changes", "compare_previous", "count_params", "dataset_checksum", "document", "environment",
+           "estimate", "evaluate_run", "figures", "label", "measure_costs", "paper_plan", "paper_table2",
+           "paper_table3", "plan_runs", "plan_sizes", "plot_bars", "plot_depth", "plot_reconstructions",
+           "prepare_data", "quick_plan", "ranking", "run_config", "run_plan", "split_sizes",
+           "steps_for_budget", "summarize", "tables", "tolerance", "train_run", "verdicts", "write_results"]

@@ -261,16 +261,22 @@ def quick_plan(**fields) -> PaperPlan:
 
 
 def measure_costs(models: Sequence[str] = PAPER_MODELS, views: tuple[int, int] = (8, 16),
-                  repeats: int = 3) -> dict[str, dict[str, float]]:
+                  repeats: int = 3, bf16: bool | None = None) -> dict[str, dict[str, float]]:
     """Measure the cost table: per model, CPU seconds (``time.process_time``, so other jobs' load does not
-    count; the caller chooses the thread count, ``volt3d paper --measure-costs`` uses one) of a bf16
-    training step of batch ``TRAIN["batch_size"]`` at ``views``, interpolated to the mean training view
-    count, plus decoding (``LOAD_CPU_S`` a view); and of fp32 inference per view (batch 4 × 24 views).
+    count; the caller chooses the thread count, ``volt3d paper --measure-costs`` uses one) of a training
+    step of batch ``TRAIN["batch_size"]`` at ``views``, interpolated to the mean training view count, plus
+    decoding (``LOAD_CPU_S`` a view); and of fp32 inference per view (batch 4 × 24 views). The step runs
+    under bf16 autocast where ``bf16`` (default: where :func:`volt3d.fast.bf16_supported`, as training
+    does), else in fp32: emulated bf16 is many times slower than the fp32 the engine falls back to.
     Synthetic inputs; the median of ``repeats`` after one warm-up."""
-    return {name: _model_costs(name, views, repeats) for name in models}
+    if bf16 is None:
+        from volt3d.fast import bf16_supported
+
+        bf16 = bf16_supported()
+    return {name: _model_costs(name, views, repeats, bf16) for name in models}
 
 
-def _model_costs(name: str, views: tuple[int, int], repeats: int) -> dict[str, float]:
+def _model_costs(name: str, views: tuple[int, int], repeats: int, bf16: bool) -> dict[str, float]:
     import torch
     import torch.nn.functional as F
 
@@ -299,7 +305,7 @@ def _model_costs(name: str, views: tuple[int, int], repeats: int) -> dict[str, f
     side = model.input_size
 
     def step(x):
-        with torch.autocast("cpu", dtype=torch.bfloat16):
+        with torch.autocast("cpu", dtype=torch.bfloat16, enabled=bf16):
             loss = F.binary_cross_entropy_with_logits(model(x).float(), y)
         opt.zero_grad(set_to_none=True)
         loss.backward()

@@ -279,23 +279,41 @@ def figures(plan: PaperPlan, s: dict, evals: dict[str, dict]) -> list[str]:
     return made
 
 
-def environment(command: str) -> dict[str, Any]:
-    """Commit (and whether the tree differs from it), machine, software, load, the command."""
+def changed_outside(porcelain: Sequence[str], top: str | Path, own: Sequence[str | Path | None]) -> bool:
+    """Whether any of ``git status --porcelain`` lines (``XY path`` or ``XY old -> new``, paths from the
+    repository root ``top``) names a file outside ``own`` (files or folders)."""
+    mine = [Path(p).resolve() for p in own if p]
+    for line in porcelain:
+        if not line.strip():
+            continue
+        f = (Path(top) / line[3:].split(" -> ")[-1].strip('"')).resolve()
+        if not any(f == m or m in f.parents for m in mine):
+            return True
+    return False
+
+
+def environment(command: str, own: Sequence[str | Path | None] = ()) -> dict[str, Any]:
+    """Commit (and whether the tracked files differ from it, not counting ``own``: the files the plan
+    writes itself, which a resumed run finds changed by its earlier stages), machine, software, load, the
+    command."""
     import torch
 
     def git(*args):
         try:
             return subprocess.run(["git", *args], cwd=Path(__file__).parent, capture_output=True, text=True,
-                                  timeout=10).stdout.strip()
+                                  timeout=10).stdout
         except (OSError, subprocess.SubprocessError):
             return ""
+
+    top = git("rev-parse", "--show-toplevel").strip()
 
     info = Path("/proc/cpuinfo")
     lines = info.read_text().splitlines() if info.is_file() else []
     cpu = next((x.split(":", 1)[1].strip() for x in lines if x.startswith("model name")),
                platform.processor())
-    return {"commit": git("rev-parse", "HEAD") or "unknown",
-            "tree_modified": bool(git("status", "--porcelain", "--untracked-files=no")),
+    changed = git("status", "--porcelain", "--untracked-files=no").splitlines() if top else []
+    return {"commit": git("rev-parse", "HEAD").strip() or "unknown",
+            "tree_modified": changed_outside(changed, top, own),
             "machine": f"{cpu or platform.machine()}, {os.cpu_count()} CPUs", "torch": torch.__version__,
             "python": platform.python_version(), "load_average": os.getloadavg() if hasattr(os, "getloadavg")
             else None, "command": command, "date": time.strftime("%Y-%m-%d %H:%M %Z")}
@@ -312,7 +330,8 @@ def compare_previous(s: dict, previous: dict | None) -> list[str]:
     old_sha = (previous.get("dataset") or {}).get("sha256")
     if old_sha and old_sha != s["dataset"]["sha256"]:
         return [*notes, f"the dataset bytes differ from the previous results' (sha256 {old_sha[:12]}… vs "
-                        f"{s['dataset']['sha256'][:12]}…): the comparison below mixes datasets"]
+                        f"{s['dataset']['sha256'][:12]}…), so how far the numbers moved is not reported: "
+                        "they were scored on other bytes"]
     v = str(max(s["views"]))
     moved = {m: abs(x[int(v)] - previous["iou"][m][v]) for m, x in s["iou"].items()
              if v in (previous.get("iou") or {}).get(m, {}) and int(v) in x}

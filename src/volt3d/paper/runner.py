@@ -196,11 +196,11 @@ def run_plan(plan: PaperPlan, only: Sequence[str] | None = None, command: str = 
               done=(d / "paper-train.json").is_file())
         stage(f"eval {run.name}", lambda run=run: evaluate_run(plan, run), k,
               done=(d / "eval" / "results.json").is_file())
-        records.save(plan, run, origin(data))
+        records.save(plan, run, origin(plan, data))
     summary = stage("report", lambda: write_results(plan, runs, data, command=command, stages=state["stages"],
                                                     started=time.perf_counter(), loads=state.get("load")))
     for run in runs:  # the real-object evaluations the report stage added
-        records.save(plan, run, origin(data))
+        records.save(plan, run, origin(plan, data))
     if plan.progress:
         doc = f", document {plan.doc}" if plan.doc else ""
         print(f"[volt3d paper] finished; {sum(state['stages'].values()) / 60:.1f} min of work in all "
@@ -208,11 +208,11 @@ def run_plan(plan: PaperPlan, only: Sequence[str] | None = None, command: str = 
     return summary
 
 
-def origin(data: dict) -> dict:
+def origin(plan: PaperPlan, data: dict) -> dict:
     """What a run record names as its source: commit, date, machine and the data's sha256."""
     from volt3d.fast import bf16_supported
 
-    env = environment("")
+    env = environment("", own=(plan.results, plan.doc))
     return {"commit": env["commit"], "tree_modified": env["tree_modified"], "date": env["date"],
             "machine": env["machine"], "torch": env["torch"],
             "precision": "bf16 autocast" if bf16_supported() else "fp32 (no native bf16 on this CPU)",
@@ -248,7 +248,7 @@ def write_results(plan: PaperPlan, runs: Sequence[RunSpec], data: dict, *, comma
         stages["report"] = stages.get("report", 0.0) + time.perf_counter() - started
     s["timing"] = {"measured_wall_s": sum(stages.values()), "stages_s": stages, "estimate_s": est,
                    "estimate_total_s": sum(est.values()), "load": dict(loads or {})}
-    s["dataset"], s["environment"] = data, environment(command)
+    s["dataset"], s["environment"] = data, environment(command, own=(plan.results, plan.doc))
     s["notes"] = [real_note] if real_note else []
     s["notes"] += compare_previous(s, _read(res / "paper.json"))
     if s["other_data"]:
