@@ -451,3 +451,35 @@ def test_measure_costs_trains_in_fp32_where_bf16_is_emulated(monkeypatch):
     seen.clear()
     paper.measure_costs(("evolt",), views=(1, 2), repeats=1, bf16=True)
     assert seen and all(seen)
+
+
+def test_the_document_says_why_a_system_did_not_beat_the_category_prior():
+    """A system at or below the category prior gets a sentence from its records: how it stopped, whether
+    its val IoU was still rising beyond the noise, how it compared with the systems that beat the prior at
+    the same step, and a threshold at the grid's edge; a system above the prior gets none."""
+    from volt3d.paper.results import _against_priors
+
+    def summary(p2v_curve, stopped):
+        return {"priors": {"category": {"iou": 0.406}, "global": {"iou": 0.194}},
+                "iou": {"volt": {24: 0.557}, "pix2vox_a": {24: 0.380}},
+                "fscore": {"volt": {24: 0.25}, "pix2vox_a": {24: 0.10}},
+                "val_curves": {"volt": {812: 0.452, 1624: 0.523}, "attsets": {812: 0.514},
+                               "pix2vox_a": p2v_curve},
+                "training": {"pix2vox_a": {"steps": 1404, "steps_planned": 2000, "stopped": stopped,
+                                           "train_s": 5082.0}},
+                "thresholds": {"pix2vox_a": 0.5, "volt": 0.4},
+                "noise": {"model": "evolt", "seeds": [0, 1], "iou": {24: [0.542, 0.533]}, "fscore": {}}}
+
+    text = _against_priors(summary({812: 0.337, 1404: 0.362}, "time_budget"), ["volt", "pix2vox_a"], 24)
+    why = text.split("Why a system did not beat the category prior")[1]
+    assert "- VolT:" not in why
+    assert "stopped at its time cap after 1404 of 2000 steps (84.7 min of training)" in why
+    assert "still rising" in why and "noise ±0.009" in why
+    # only the systems above the prior are compared, and AttSets has no test IoU here
+    assert "at step 812 it scored 0.337 on val where the systems that beat the prior scored 0.452," in why
+    assert "grid's highest (0.5)" in why
+    flat = _against_priors(summary({812: 0.360, 1404: 0.362}, "max_steps"), ["volt", "pix2vox_a"], 24)
+    assert "was flat" in flat and "time cap" not in flat
+    above = summary({812: 0.337, 1404: 0.362}, "max_steps")
+    above["iou"]["pix2vox_a"][24] = 0.45
+    assert "Why a system" not in _against_priors(above, ["volt", "pix2vox_a"], 24)

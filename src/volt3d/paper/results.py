@@ -146,9 +146,48 @@ def _against_priors(s: dict, models: Sequence[str], v: int) -> str:
         beyond = x is not None and x > cat
         rows.append([label(m), x, s["fscore"][m].get(v), f"{x - cat:+.3f}" if x is not None else "–",
                      f"{x - glob:+.3f}" if x is not None else "–", "yes" if beyond else "**no**", trend])
+    below = [m for m in models if s["iou"][m].get(v) is not None and s["iou"][m][v] <= cat]
+    why = "".join(f"\n- {label(m)}: {_why_below(s, m, models, v, cat)}" for m in below)
     return (_md(["System", f"IoU ({v} views)", "F-Score", "− category prior", "− global prior",
                  "beyond the category prior", "val IoU at the last validations (8 views)"], rows)
-            + f"\n\nCategory mean shape {cat:.3f}, global mean shape {glob:.3f} on the same test objects.")
+            + f"\n\nCategory mean shape {cat:.3f}, global mean shape {glob:.3f} on the same test objects."
+            + (f"\n\nWhy a system did not beat the category prior, from its records:{why}" if why else ""))
+
+
+def _why_below(s: dict, m: str, models: Sequence[str], v: int, cat: float) -> str:
+    """What a run's records say about a system at or below the category prior: whether it trained all
+    its planned steps, whether its val IoU was still rising by more than the noise, how it compared with
+    the systems that beat the prior at the same step, and whether its val threshold sat at the grid's edge."""
+    from volt3d.metrics import THRESHOLDS
+    from volt3d.paper.claims import tolerance
+
+    parts = []
+    tr = s.get("training", {}).get(m) or {}
+    if tr.get("stopped") == "time_budget":
+        parts.append(f"its run stopped at its time cap after {tr['steps']} of {tr['steps_planned']} steps "
+                     f"({tr['train_s'] / 60:.1f} min of training)")
+    elif tr.get("steps") is not None:
+        parts.append(f"it trained all {tr['steps']} planned steps")
+    curve = s.get("val_curves", {}).get(m) or {}
+    steps = sorted(curve)
+    eps = tolerance(s)[0]
+    if len(steps) >= 2:
+        gain = curve[steps[-1]] - curve[steps[-2]]
+        state = "still rising" if gain > eps else "flat"
+        parts.append(f"its val IoU was {state} at its last validations ({curve[steps[-2]]:.3f} at step "
+                     f"{steps[-2]}, {curve[steps[-1]]:.3f} at step {steps[-1]}; noise ±{eps:.3f})")
+        first = steps[0]
+        beat = [o for o in models if o != m and (s["iou"].get(o, {}).get(v) or 0.0) > cat]
+        others = [s["val_curves"][o][first] for o in beat if first in (s["val_curves"].get(o) or {})]
+        if others:
+            span = f"{min(others):.3f}" + (f"–{max(others):.3f}" if max(others) > min(others) else "")
+            parts.append(f"at step {first} it scored {curve[first]:.3f} on val where the systems that beat "
+                         f"the prior scored {span}, so it learned slower under the shared recipe")
+    t = s.get("thresholds", {}).get(m)
+    if t is not None and float(t) >= max(THRESHOLDS):
+        parts.append(f"its val-chosen threshold is the grid's highest ({float(t):g}), so its occupancies "
+                     "run high and a higher threshold might score more")
+    return ("; ".join(parts) or "its records say nothing more") + "."
 
 
 def plot_bars(s: dict, path: Path, models: Sequence[str] = ("evolt", "volt", "pix2vox_a")) -> bool:
