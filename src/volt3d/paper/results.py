@@ -137,7 +137,7 @@ def _against_priors(s: dict, models: Sequence[str], v: int) -> str:
     """Each system's IoU beside the priors, the margin over the category prior, and the last validations
     (still rising or flat), which say whether a system below the prior ran out of steps."""
     cat, glob = s["priors"]["category"]["iou"], s["priors"]["global"]["iou"]
-    rows = []
+    rows, below = [], []
     for m in models:
         x = s["iou"][m].get(v)
         curve = s.get("val_curves", {}).get(m) or {}
@@ -146,7 +146,8 @@ def _against_priors(s: dict, models: Sequence[str], v: int) -> str:
         beyond = x is not None and x > cat
         rows.append([label(m), x, s["fscore"][m].get(v), f"{x - cat:+.3f}" if x is not None else "–",
                      f"{x - glob:+.3f}" if x is not None else "–", "yes" if beyond else "**no**", trend])
-    below = [m for m in models if s["iou"][m].get(v) is not None and s["iou"][m][v] <= cat]
+        if x is not None and not beyond:
+            below.append(m)
     why = "".join(f"\n- {label(m)}: {_why_below(s, m, models, v, cat)}" for m in below)
     return (_md(["System", f"IoU ({v} views)", "F-Score", "− category prior", "− global prior",
                  "beyond the category prior", "val IoU at the last validations (8 views)"], rows)
