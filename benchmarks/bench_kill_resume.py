@@ -40,19 +40,20 @@ REPO = Path(__file__).resolve().parents[1]
 # A tiny EVolT (tests/test_engine.py) on the toy boxes: a checkpoint every step, a validation every 3.
 RUN = dict(model="evolt", preset="small", batch_size=2, n_views_range=[1, 3], val_views=2, lr=3e-3,
            warmup_steps=2, log_every=1, epochs=100, max_steps=12, ckpt_every_steps=1, val_every_steps=3,
-           threads=1, bf16=False, tensorboard=False, progress=False, preprocess={"horizontal_flip": False})
+           threads=1, bf16=False, tensorboard=False, progress=False, preprocess={"horizontal_flip": False},
+           loss="bce", eval_overhead=None)  # validations on their step schedule, not on the machine's speed
 
 
 def _events(kill_at: int | None, count: list[int]) -> None:
     """Count this process's events (optimiser steps, file writes, renames); SIGKILL itself at ``kill_at``."""
-    from volt3d import checkpoint, engine
+    from volt3d import engine, fileio
 
     def tick() -> None:
         count[0] += 1
         if kill_at is not None and count[0] == kill_at:
             os.kill(os.getpid(), signal.SIGKILL)
 
-    write, replace, build = checkpoint.atomic_write_bytes, os.replace, engine.build_optimizer
+    write, replace, build = fileio.atomic_write_bytes, os.replace, engine.build_optimizer
 
     def atomic_write_bytes(path, data):
         tick()
@@ -73,7 +74,7 @@ def _events(kill_at: int | None, count: list[int]) -> None:
         opt.step = counted_step
         return opt
 
-    checkpoint.atomic_write_bytes = atomic_write_bytes
+    fileio.atomic_write_bytes = atomic_write_bytes
     os.replace = os_replace
     engine.build_optimizer = build_optimizer
 
@@ -83,8 +84,8 @@ def _child(cfg: dict, kill_at: int | None, events_file: str | None) -> None:
 
     torch.set_num_threads(1)
     warnings.simplefilter("ignore")
-    from volt3d.config import TrainConfig, load_train_config
     from volt3d.engine import train
+    from volt3d.recipe import TrainConfig, load_train_config
 
     count = [0]
     _events(kill_at, count)
@@ -120,7 +121,8 @@ def final_state(run: Path) -> dict[str, Any]:
                 out.update({f"{name}/{f}/{k}": v for k, v in safetensors.torch.load_file(d / f).items()})
         if (d / "training_state.json").is_file():
             js = json.loads((d / "training_state.json").read_text())
-            js["loop"].pop("elapsed", None)
+            js["loop"].pop("elapsed", None)  # seconds: the only parts of the state that are timings
+            js["loop"].pop("overhead_s", None)
             out[f"{name}/training_state.json"] = js
     return out
 

@@ -22,10 +22,10 @@ from pathlib import Path
 
 import torch
 
-from volt3d.config import TrainConfig, load_train_config
 from volt3d.data.procedural.generate import generate_dataset
 from volt3d.engine import train
 from volt3d.evaluation import evaluate
+from volt3d.recipe import TrainConfig, load_train_config
 
 HERE = Path(__file__).parent
 TINY = {"input_size": 32, "small_channels": [8, 16], "d": 32, "heads": 2, "d_ff": 64, "dec_layers": 1,
@@ -50,7 +50,7 @@ def memorise(root: Path, out: Path, model: str, layers: int, steps: int, seed: i
         "data_root": str(root), "out_dir": str(out), "batch_size": 4, "n_views": 4, "val_views": 4,
         "lr": 1e-2, "warmup_steps": 5, "max_steps": steps, "epochs": 10**6, "val_every": 10**6,
         "num_workers": 0, "progress": False, "tensorboard": False, "log_every": 25, "seed": seed,
-        "preprocess": PLAIN})
+        "preprocess": PLAIN, "loss": "bce", "n_views_range": None})
     t = time.perf_counter()
     run = train(cfg)
     r = evaluate(run, root, views=[4], num_workers=0, fscore_workers=1, progress=False)["per_view"]["4"]

@@ -1,4 +1,4 @@
-"""Shared pieces of the experiments of issue 11 (recipe sweep, data scaling, the long run).
+"""Shared pieces of the experiments (recipe sweep, data scaling, the long run).
 
 Each experiment trains through :func:`volt3d.engine.train` and evaluates through
 :func:`volt3d.evaluation.evaluate`, exactly as ``volt3d train`` / ``volt3d evaluate`` do; what lives here
@@ -14,29 +14,24 @@ import time
 from pathlib import Path
 from typing import Any
 
+from volt3d.fileio import atomic_write_json
+from volt3d.recipe import TrainConfig
+
 ROOT = Path(__file__).resolve().parents[1]
 
 # The large set: `volt3d data generate --out data/procedural-13-large --per-category 2858 --seed 0
 # --generator v1`.
 DEFAULT_DATA = Path(os.environ.get("VOLT3D_LARGE_DATA", ROOT / "data" / "procedural-13-large"))
 # The sweep's committed record (experiments/recipe_sweep.py writes runs/sweep/sweep.json; it is copied here).
-SWEEP_RECORD = ROOT / "results" / "issue11" / "sweep.json"
+SWEEP_RECORD = ROOT / "results" / "recipe-sweep" / "sweep.json"
 
-# What every run of these experiments shares (the demo's recipe, less its LR and warm-up, which the sweep
-# chooses): variable view counts so that one model serves 1..24 views, BCE + Dice, no mirror flip (the field
-# mirrors images but not voxels, which makes the targets inconsistent).
+# The training recipe (volt3d.recipe: TrainConfig's defaults, chosen by recipe_sweep.py, whose runs vary its
+# LR, warm-up, batch and loss). Every experiment trains under it; BASE is how all of them depart from it.
+RECIPE = TrainConfig()
 BASE = {
-    "model": "evolt",
-    "preset": "small",
-    "batch_size": 16,
-    "n_views_range": [2, 8],
-    "val_views": 8,
-    "loss": "bce+dice",
-    "log_every": 25,
-    "num_workers": 2,
-    "tensorboard": False,
-    "progress": False,
-    "preprocess": {"horizontal_flip": False},
+    "log_every": 25,  # runs of thousands of steps: a record every 25 is enough for a curve
+    "tensorboard": False,  # each experiment's record is its JSON, made from metrics.jsonl
+    "progress": False,  # the runs go unattended, into log files
 }
 
 
@@ -67,10 +62,7 @@ def load_record(path: Path) -> dict[str, Any]:
 
 
 def save_record(path: Path, record: dict[str, Any]) -> None:
-    path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = path.with_suffix(".tmp")
-    tmp.write_text(json.dumps(record, indent=1) + "\n")
-    os.replace(tmp, path)
+    atomic_write_json(path, record, indent=1)
 
 
 def machine() -> dict[str, Any]:

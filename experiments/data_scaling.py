@@ -49,10 +49,10 @@ def main() -> int:
     p.add_argument("--doc", type=Path, default=ROOT / "docs" / "data-scaling.md")
     args = p.parse_args()
 
-    from volt3d.config import load_train_config
     from volt3d.engine import train
     from volt3d.evaluation import evaluate
     from volt3d.paper.priors import prior_baselines
+    from volt3d.recipe import load_train_config
 
     recipe = chosen_recipe(args.sweep)
     path = args.out / "scaling.json"
@@ -135,7 +135,7 @@ def main() -> int:
         "# Data scaling: EVolT-small at equal steps",
         "",
         "Made by `python experiments/data_scaling.py` (`runs/scaling/scaling.json`, copied to",
-        "`results/issue11/`, has each run's curve and",
+        "`results/data-scaling/`, has each run's curve and",
         f"command). {args.steps:,} steps of batch 16 each, recipe "
         + ", ".join(f"{k}={v}" for k, v in recipe.items() if k != "model")
         + " (docs/recipe.md). Test: a balanced subset of the large set's test split "

@@ -1,8 +1,8 @@
-"""Issue 12: the shipped EVolT-small, retrained on generator v2 (the default generator since issue 12).
+"""The shipped EVolT-small, retrained on generator v2 (the default generator).
 
     python experiments/fine_tune_v2.py data     # the v2 objects below (resumable)
     python experiments/fine_tune_v2.py train    # resumable: rerun it after an interruption
-    python experiments/fine_tune_v2.py report   # docs/fine-tune-v2.md, results/issue12/fine_tune_v2.json
+    python experiments/fine_tune_v2.py report   # docs/fine-tune-v2.md, results/fine-tune-v2/fine_tune_v2.json
 
 ``data`` writes, with generator v2, some objects of the large set (``--per-category 2858 --seed 0``, the
 split the shipped model was trained and chosen on): the first ``--train-per-category`` training objects
@@ -73,8 +73,8 @@ def preprocess_of(groups: list[str]) -> dict:
 
 
 def cmd_train(args) -> int:
-    from volt3d.config import load_train_config
     from volt3d.engine import train
+    from volt3d.recipe import load_train_config
 
     recipe = chosen_recipe(args.sweep)
     extra = preprocess_of(args.augment)
@@ -84,7 +84,7 @@ def cmd_train(args) -> int:
         {
             **BASE,
             **recipe,
-            "preprocess": {**BASE["preprocess"], **extra},
+            "preprocess": extra,  # merged into the recipe's
             "model": "evolt",
             "data_root": str(args.data),
             "out_dir": str(args.run),
@@ -201,7 +201,7 @@ def real_figure(start: str, best: Path, real: Path, path: Path) -> None:
     """The seven real objects: first view, ground truth, the start model's and the retrained model's
     reconstructions from 1 and 24 views (each at its own val threshold)."""
     from volt3d.checkpoint import load_model
-    from volt3d.paper.results import plot_reconstructions
+    from volt3d.paper.figures import plot_reconstructions
 
     models = [(label, *load_model(ckpt)) for label, ckpt in (("v1 model", start), ("v2 fine-tuned", best))]
     path.parent.mkdir(parents=True, exist_ok=True)
@@ -225,7 +225,8 @@ def write_doc(record: dict, doc: Path) -> None:
         "# The shipped model, retrained on generator v2",
         "",
         "Made by `python experiments/fine_tune_v2.py data`, `... train`, then `... report` "
-        "(`results/issue12/fine_tune_v2.json` holds the commands, the machine, the curve and every figure).",
+        "(`results/fine-tune-v2/fine_tune_v2.json` holds the commands, the machine, the curve and every "
+        "figure).",
         f"EVolT-small started from `{record['init_from']}` (the shipped model trained 30,000 steps on "
         f"generator v1) and trained {record['steps']:,} more steps of batch 16 on the v2 versions of "
         f"{record['split']['train']:,} training objects of the large set, recipe "
@@ -296,7 +297,7 @@ def started_from(shipped: dict, data_sha: str, step: int) -> dict:
 def cmd_ship(args) -> int:
     """Put ``checkpoints/best`` into the package as ``--name`` and write its card (docs/pretrained.md),
     from the report's record. The meta's ``pretrained.data`` names the set whose split the model was
-    trained on (``volt3d.cli.engine.shipped_data`` reads it); ``started_from`` keeps the old model's."""
+    trained on (``volt3d.checkpoint.shipped_data`` reads it); ``started_from`` keeps the old model's."""
     import shutil
 
     from volt3d.checkpoint import load_meta, resolve
@@ -392,7 +393,8 @@ def write_card(meta: dict, record: dict, path: Path, weights: Path) -> None:
         "",
         "## Figures",
         "",
-        "Made by `python experiments/fine_tune_v2.py report` (`results/issue12/fine_tune_v2.json`; more in",
+        "Made by `python experiments/fine_tune_v2.py report` (`results/fine-tune-v2/fine_tune_v2.json`; "
+        "more in",
         "`docs/fine-tune-v2.md`). Test objects: the first 100 per category of the large set's test split, in",
         "each generator. The category mean shape (category given, from the training objects) is scored on",
         "the same objects.",
@@ -478,7 +480,7 @@ def main() -> int:
     p.add_argument("--figure", type=Path, default=ROOT / "docs" / "img" / "real-objects.png")
     p.add_argument("--name", default="evolt-small", help="ship: the shipped model's name")
     p.add_argument("--card", type=Path, default=ROOT / "docs" / "pretrained.md", help="ship: the model card")
-    p.add_argument("--record", type=Path, default=ROOT / "results" / "issue12" / "fine_tune_v2.json")
+    p.add_argument("--record", type=Path, default=ROOT / "results" / "fine-tune-v2" / "fine_tune_v2.json")
     args = p.parse_args()
     return {"data": cmd_data, "train": cmd_train, "report": cmd_report, "ship": cmd_ship}[args.command](args)
 

@@ -57,8 +57,8 @@ def chosen_recipe(sweep_json: Path) -> dict:
 
 
 def cmd_train(args) -> int:
-    from volt3d.config import load_train_config
     from volt3d.engine import train
+    from volt3d.recipe import load_train_config
 
     split = subset_split(args.data, args.run.parent / "split-val30.json", train=None, val=30, test=0)
     recipe = {
@@ -219,11 +219,12 @@ def write_doc(record: dict, run: Path, doc: Path, png: Path) -> None:
     lines = ["# The long run: EVolT-small on the large procedural set", ""]
     lines += [
         f"Made by `python experiments/long_run.py train` then `... report` (`{_rel(run)}/long_run.json`,",
-        "copied to `results/issue11/`, holds",
+        "copied to `results/long-run/`, holds",
         "the commands, the machine and every figure below). Recipe: "
         + ", ".join(f"{k}={v}" for k, v in record["recipe"].items() if k != "model")
-        + f"; the rest as `experiments/common.py` BASE. {record['steps']:,} steps of batch 16, validation "
-        "every 1,000 steps on 390 val objects (30 per category).",
+        + "; the rest as `volt3d.recipe`, with `experiments/common.py` BASE. "
+        f"{record['steps']:,} steps of batch 16, validation every 1,000 steps on 390 val objects (30 per "
+        "category).",
         "",
     ]
     if record.get("train_seconds"):
@@ -322,7 +323,7 @@ def main() -> int:
     p.add_argument("--doc", type=Path, default=ROOT / "docs" / "long-run.md")
     p.add_argument("--curve-png", type=Path, default=ROOT / "docs" / "img" / "long-run-curve.png")
     p.add_argument("--checkpoint", default="evolt-small", help="full-test: the checkpoint (path or name)")
-    p.add_argument("--record", type=Path, default=ROOT / "results" / "issue11" / "long_run.json")
+    p.add_argument("--record", type=Path, default=ROOT / "results" / "long-run" / "long_run.json")
     args = p.parse_args()
     return {"train": cmd_train, "report": cmd_report, "full-test": cmd_full_test}[args.command](args)
 

@@ -1,7 +1,7 @@
 """Issue 11, item 2: the training recipe of VolT and EVolT (small preset) chosen on val.
 
 Every run sees the same number of training objects (``--objects``, default 16,000: 1,000 steps at batch 16)
-of the large procedural set, with the shared settings of ``common.BASE``, and is scored by its val IoU at 8
+of the large procedural set, under the recipe with ``common.BASE``, and is scored by its val IoU at 8
 views (best of the thresholds 0.2-0.5) on a balanced val subset (``--val-per-category`` objects of each
 category). Stage 1 sweeps the learning rate; stages 2-4 vary warm-up, batch size (at equal objects, so at
 equal compute) and loss around each model's best stage-1 learning rate. Each run also records diagnostics
@@ -27,6 +27,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parent))
 from common import (  # noqa: E402
     BASE,
     DEFAULT_DATA,
+    RECIPE,
     ROOT,
     load_avg,
     load_record,
@@ -101,13 +102,13 @@ def diagnose(checkpoint: Path, data: Path, split_file: Path, n_objects: int = 64
 
 
 def train_run(name: str, overrides: dict, args, split: Path, record: dict, out_json: Path) -> dict:
-    from volt3d.config import load_train_config
     from volt3d.engine import train
+    from volt3d.recipe import load_train_config
 
     if name in record["runs"]:
         return record["runs"][name]
     run = args.out / name
-    steps = args.objects // overrides.get("batch_size", BASE["batch_size"])
+    steps = args.objects // overrides.get("batch_size", RECIPE.batch_size)
     cfg = load_train_config(
         None,
         None,
@@ -206,8 +207,8 @@ def name_of(o: dict) -> str:
         o["model"],
         o["lr"],
         o["warmup_steps"],
-        o.get("batch_size", BASE["batch_size"]),
-        o.get("loss", BASE["loss"]),
+        o.get("batch_size", RECIPE.batch_size),
+        o.get("loss", RECIPE.loss),
         extra,
     )
 
@@ -226,7 +227,7 @@ def write_doc(record: dict, path: Path) -> None:
                 o["warmup_steps"],
                 o.get("batch_size", 16),
                 r["steps"],
-                o.get("loss", BASE["loss"]),
+                o.get("loss", RECIPE.loss),
                 next((k for k, v in ABLATIONS.items() if all(o.get(a) == b for a, b in v.items())), "paper"),
                 r["val_iou"],
                 f"{r['objects_per_s']:.0f}" if r["objects_per_s"] else "-",
@@ -245,7 +246,7 @@ def write_doc(record: dict, path: Path) -> None:
     for _, r in sorted(runs.items(), key=lambda kv: (kv[1]["overrides"]["model"], kv[1]["stage"], kv[0])):
         o, g = r["overrides"], r["diagnostics"]["grad_norm"]
         arch = next((k for k, v in ABLATIONS.items() if all(o.get(a) == b for a, b in v.items())), "paper")
-        loss = o.get("loss", BASE["loss"])
+        loss = o.get("loss", RECIPE.loss)
         label = f"{o['model']} lr {o['lr']:g} w{o['warmup_steps']} b{o.get('batch_size', 16)} {loss}"
         grads.append([f"{label} ({arch})", r["val_iou"], *[f"{v:.3g}" for v in g.values()]])
     sizes = record["split"]
@@ -253,7 +254,7 @@ def write_doc(record: dict, path: Path) -> None:
         "# Training recipe of VolT and EVolT (small preset), chosen on val",
         "",
         "Made by `python experiments/recipe_sweep.py` (every figure, the command and the machine:",
-        "`runs/sweep/sweep.json`, copied to `results/issue11/`).",
+        "`runs/sweep/sweep.json`, copied to `results/recipe-sweep/`).",
         f"Data: the large procedural set ({sizes['train']:,} training objects; val subset of {sizes['val']}",
         f"objects, {record['val_per_category']} per category). Every run sees {record['objects']:,} training",
         "objects (steps × batch), with n_views in [2, 8], BCE + Dice, bf16, AdamW (wd 0.05), cosine decay",

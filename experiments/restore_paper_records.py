@@ -25,7 +25,7 @@ import argparse
 import json
 from pathlib import Path
 
-from volt3d.checkpoint import atomic_write_json
+from volt3d.fileio import atomic_write_json
 from volt3d.paper.plan import PaperPlan, plan_runs
 from volt3d.paper.records import ORIGIN, STATE, record_dir
 

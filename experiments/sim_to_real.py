@@ -63,7 +63,7 @@ LABELS = {
     "+ blur and noise": "+ blur and pixel noise only",
     "+ augmentation": "+ augmentation (v2 data, AUGMENT on)",
 }
-# the augmentation set measured one group at a time (issue 12, item 3)
+# the augmentation set measured one group at a time
 GROUPS = {
     "+ colour": ("hue", "greyscale_probability"),
     "+ backgrounds": ("background_styles",),
@@ -103,10 +103,10 @@ def main() -> int:
     p.add_argument("--doc", type=Path, default=ROOT / "docs" / "sim-to-real.md")
     args = p.parse_args()
 
-    from volt3d.config import load_train_config
     from volt3d.engine import train
     from volt3d.evaluation import evaluate
     from volt3d.paper.priors import prior_baselines
+    from volt3d.recipe import load_train_config
 
     recipe = chosen_recipe(args.sweep)
     path = args.work / "sim_to_real.json"
@@ -131,7 +131,7 @@ def main() -> int:
             {
                 **BASE,
                 **recipe,
-                "preprocess": {**BASE["preprocess"], **extra},
+                "preprocess": extra,  # merged into the recipe's
                 "model": "evolt",
                 "data_root": str(data),
                 "split_file": str(split),
@@ -205,7 +205,7 @@ def write_doc(record: dict, args) -> None:
         "# From procedural to real: what each change buys",
         "",
         "Made by `python experiments/sim_to_real.py` (`runs/sim-to-real/sim_to_real.json`, copied to",
-        "`results/issue12/`, has each run's curve, data and command). Every row is EVolT-small trained",
+        "`results/sim-to-real/`, has each run's curve, data and command). Every row is EVolT-small trained",
         f"{args.steps:,} steps of batch 16 on 400 training objects per category (5,200), recipe "
         + ", ".join(f"{k}={v}" for k, v in record["recipe"].items() if k != "model")
         + "; its threshold and checkpoint chosen on its own procedural val subset (390 objects). "

@@ -9,7 +9,7 @@ import pytest
 import torch
 import torch.nn as nn
 
-from volt3d import analysis, metrics
+from volt3d import analysis, metrics, plots
 from volt3d.models import create_model
 
 TINY = dict(d=32, heads=2, d_ff=64, small_channels=(8, 16, 32, 64), dec_layers=1)
@@ -85,12 +85,12 @@ def test_analyze_checkpoints_finds_evaluation(tmp_path, sample_root, tiny_models
 
 
 def test_render_voxels():
-    empty = analysis.render_voxels(np.zeros((32, 32, 32)), size=96)
+    empty = plots.render_voxels(np.zeros((32, 32, 32)), size=96)
     assert empty.shape == (96, 96, 3) and np.all(empty == 1)
     small, big = np.zeros((32, 32, 32)), np.zeros((32, 32, 32))
     small[12:20, 12:20, 12:20] = 1
     big[4:28, 4:28, 4:28] = 1
-    a, b = analysis.render_voxels(small, size=96), analysis.render_voxels(big, size=96)
+    a, b = plots.render_voxels(small, size=96), plots.render_voxels(big, size=96)
     cover = [(im < 1).any(-1).mean() for im in (a, b)]
     assert 0 < cover[0] < cover[1] < 1
     # three visible faces, three shades (plus the darker face borders)

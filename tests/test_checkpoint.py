@@ -12,6 +12,7 @@ import pytest
 import torch
 
 from volt3d import checkpoint as ck
+from volt3d import fileio
 from volt3d.models import create_model
 
 TINY = {"input_size": 32, "small_channels": [8, 16], "d": 32, "heads": 2, "d_ff": 64, "enc_layers": 1,
@@ -72,7 +73,7 @@ def test_write_is_atomic(model, tmp_path, monkeypatch):
     def crash(*args, **kwargs):
         raise OSError("disk full")
 
-    monkeypatch.setattr(ck, "atomic_write_json", crash)  # dies after the weights, before the meta
+    monkeypatch.setattr(fileio, "atomic_write_json", crash)  # dies after the weights, before the meta
     with torch.no_grad():
         next(model.parameters()).add_(1.0)
     with pytest.raises(OSError, match="disk full"):

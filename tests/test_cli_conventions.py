@@ -156,9 +156,9 @@ def test_print_config_shows_the_resolved_config(capsys):
 
 
 def test_config_keys_lists_every_key_with_type_default_and_meaning(capsys):
-    from volt3d.cli.config import config_keys, model_config
-    from volt3d.config import TrainConfig
-    from volt3d.models import list_models
+    from volt3d.cli.config import config_keys
+    from volt3d.models import list_models, model_config
+    from volt3d.recipe import TrainConfig
 
     assert main(["config", "keys"]) == 0
     out = capsys.readouterr().out

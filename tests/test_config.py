@@ -11,13 +11,11 @@ import pytest
 import yaml
 
 from volt3d.config import (
-    TrainConfig,
     apply_overrides,
     convert,
     describe,
     field_help,
     format_value,
-    load_train_config,
     parse_literal,
     to_dict,
 )
@@ -26,6 +24,7 @@ from volt3d.models.baselines.attsets import AttSetsConfig
 from volt3d.models.baselines.pix2vox import Pix2VoxConfig
 from volt3d.models.baselines.r2n2 import R2N2Config
 from volt3d.models.volt import VoltConfig
+from volt3d.recipe import TrainConfig, load_train_config
 
 CONFIGS = [TrainConfig, PreprocessConfig, VoltConfig, Pix2VoxConfig, R2N2Config, AttSetsConfig]
 
@@ -141,4 +140,4 @@ def test_every_training_and_preprocessing_key_has_a_meaning():
     rows = describe(TrainConfig())
     assert [r[0] for r in rows] == [f.name for f in dataclasses.fields(TrainConfig)]
     lr = next(r for r in rows if r[0] == "lr")
-    assert lr[1:3] == ("float", "0.0001") and "learning rate" in lr[3]
+    assert lr[1:3] == ("float", "0.0003") and "learning rate" in lr[3]

@@ -281,8 +281,7 @@ def test_all_randomisation_seeded_and_shared_by_views():
 
 
 def test_randomisation_through_the_training_config():
-    from volt3d.config import load_train_config
-    from volt3d.engine import preprocess_config
+    from volt3d.recipe import load_train_config, preprocess_config
 
     cfg = load_train_config(overrides=["preprocess.background_styles=[flat,noise]", "preprocess.hue=0.05",
                                        "preprocess.blur_sigma=1", "preprocess.pixel_noise_std=0.02",

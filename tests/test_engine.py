@@ -19,9 +19,11 @@ import torch.nn.functional as F
 import yaml
 from PIL import Image
 
-from volt3d import engine, evaluation
-from volt3d.config import TrainConfig, load_train_config, to_dict
+from volt3d import engine, evaluation, step
+from volt3d.config import to_dict
+from volt3d.data import batching
 from volt3d.data.binvox import write_binvox
+from volt3d.recipe import TrainConfig, load_train_config
 
 # A tiny EVolT (43k parameters, 32² input): a registered model, shrunk.
 TINY = {"input_size": 32, "small_channels": [8, 16], "d": 32, "heads": 2, "d_ff": 64, "enc_layers": 1,
@@ -78,7 +80,8 @@ def data(tmp_path_factory) -> Path:
 def config(data: Path, out: Path, **kw) -> TrainConfig:
     base = dict(model="evolt", preset="small", model_overrides=TINY, data_root=str(data), out_dir=str(out),
                 batch_size=2, n_views=2, val_views=2, lr=3e-3, warmup_steps=2, num_workers=0, progress=False,
-                tensorboard=False, log_every=1, epochs=100, preprocess={"horizontal_flip": False})
+                tensorboard=False, log_every=1, epochs=100, preprocess={"horizontal_flip": False},
+                loss="bce", n_views_range=None)
     return load_train_config(TrainConfig(), overrides={**base, **kw})
 
 
@@ -223,23 +226,23 @@ def test_channels_last_trains_a_3d_cnn(data, tmp_path, monkeypatch):
 
 
 def test_lr_schedule_warmup_then_cosine():
-    f = [engine.lr_factor(s, horizon=10, warmup=2, min_ratio=0.1) for s in range(11)]
+    f = [step.lr_factor(s, horizon=10, warmup=2, min_ratio=0.1) for s in range(11)]
     assert f[0] == 0.5 and f[1] == 1.0 and f[2] == 1.0
     assert all(a > b for a, b in zip(f[2:], f[3:], strict=False))
     assert math.isclose(f[10], 0.1)
-    assert math.isclose(engine.lr_factor(3, horizon=10, warmup=2, min_ratio=0.1, time_fraction=1.0), 0.1)
+    assert math.isclose(step.lr_factor(3, horizon=10, warmup=2, min_ratio=0.1, time_fraction=1.0), 0.1)
 
 
 def test_batches_split_like_distributed_sampler():
     """W ranks of batch b see, per step, the objects one process sees with batch W·b; resumes skip batches."""
-    one = engine.TrainBatches(10, 4, n_views=2, n_views_range=(1, 5), seed=3)
-    two = [engine.TrainBatches(10, 2, n_views=2, n_views_range=(1, 5), rank=r, world=2, seed=3)
+    one = batching.TrainBatches(10, 4, n_views=2, n_views_range=(1, 5), seed=3)
+    two = [batching.TrainBatches(10, 2, n_views=2, n_views_range=(1, 5), rank=r, world=2, seed=3)
            for r in (0, 1)]
     for s in [one, *two]:
         s.set_epoch(1)
-    for step, (a, b0, b1) in enumerate(zip(one, *two, strict=True)):
+    for n, (a, b0, b1) in enumerate(zip(one, *two, strict=True)):
         assert sorted(k[0] for k in a) == sorted(k[0] for k in b0 + b1)
-        assert {k[1] for k in a + b0 + b1} == {one.view_count(step)}
+        assert {k[1] for k in a + b0 + b1} == {one.view_count(n)}
     full = list(one)
     one.set_epoch(1, skip=1)
     assert len(full) == 2 and list(one) == full[1:]
@@ -297,9 +300,10 @@ def test_config_layers_file_then_overrides(tmp_path):
 
 def test_validation_every_k_steps_gives_a_learning_curve(data, tmp_path):
     """val_every_steps validates (and checkpoints) mid-epoch, keeps training afterwards, and the best
-    checkpoint is the step with the highest val IoU."""
+    checkpoint is the step with the highest val IoU. No time share for validations (eval_overhead): a
+    tiny model's validation costs more than its steps, so every scheduled one would wait."""
     run = engine.train(config(data, tmp_path / "v", max_steps=7, epochs=10**6, val_every=10**6,
-                              val_every_steps=3))
+                              val_every_steps=3, eval_overhead=None))
     records = [json.loads(x) for x in (run / "metrics.jsonl").read_text().splitlines()]
     vals = [r for r in records if r.get("split") == "val"]
     assert [r["step"] for r in vals] == [3, 6, 7]  # every 3 steps, and after the last one

@@ -14,12 +14,12 @@ import torch
 from test_engine import TINY, toy_root
 
 import volt3d
-from volt3d import engine
+from volt3d import engine, step
 from volt3d.checkpoint import save_checkpoint
-from volt3d.config import TrainConfig, load_train_config
 from volt3d.fast import FastInference, bf16_supported, channels_last_views
 from volt3d.models import create_model, list_models
 from volt3d.models.backbones import SmallCNN
+from volt3d.recipe import TrainConfig, load_train_config
 
 pytestmark = pytest.mark.usefixtures("one_thread")
 
@@ -107,7 +107,7 @@ def test_fast_training_follows_the_plain_path(tmp_path):
             model="evolt", preset="small", model_overrides=TINY, data_root=str(root),
             out_dir=str(tmp_path / ("fast" if fast else "plain")), batch_size=4, n_views=2, lr=3e-3,
             warmup_steps=5, max_steps=30, epochs=1000, num_workers=0, progress=False, tensorboard=False,
-            log_every=1, bf16=fast, channels_last=fast, preprocess=plain))
+            log_every=1, bf16=fast, channels_last=fast, preprocess=plain, loss="bce", n_views_range=None))
         fallback = fast and not BF16
         with pytest.warns(RuntimeWarning, match="bf16 is emulated") if fallback else contextlib.nullcontext():
             run = engine.train(cfg)
@@ -136,9 +136,9 @@ def test_reconstructor_fast_and_plain_agree(sample_root, tmp_path):
 
 def test_compile_only_where_it_pays():
     cpu = torch.device("cpu")
-    assert engine.should_compile(None, 10, cpu) is False  # a short run: the compilation would not pay
-    assert engine.should_compile(True, 10, cpu) is True and engine.should_compile(False, 10**6, cpu) is False
-    long_run = engine.should_compile(None, engine.COMPILE_MIN_STEPS, cpu)
+    assert step.should_compile(None, 10, cpu) is False  # a short run: the compilation would not pay
+    assert step.should_compile(True, 10, cpu) is True and step.should_compile(False, 10**6, cpu) is False
+    long_run = step.should_compile(None, step.COMPILE_MIN_STEPS, cpu)
     assert long_run == any(shutil.which(c) for c in ("g++", "clang++", "c++"))
 
 

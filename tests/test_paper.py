@@ -189,7 +189,7 @@ def test_budget_sets_the_same_steps_for_every_run_within_the_budget(tmp_path):
     over = paper.estimate(big, steps=big.steps + 50)
     assert sum(over.values()) > 360 * 60  # the most steps that fit
     cfgs = [paper.run_config(big, r) for r in paper.plan_runs(big)]
-    assert {c.max_steps for c in cfgs} == {big.steps} and {c.lr for c in cfgs} == {paper.TRAIN["lr"]}
+    assert {c.max_steps for c in cfgs} == {big.steps} and {c.lr for c in cfgs} == {big.recipe["lr"]}
     assert {tuple(c.n_views_range) for c in cfgs} == {(1, 24)} and {c.seed for c in cfgs} == {0, 1}
     assert {c.split_file for c in cfgs} == {str(big.split_file)}  # 20 scored test objects per category
 
@@ -457,7 +457,7 @@ def test_the_document_says_why_a_system_did_not_beat_the_category_prior():
     """A system at or below the category prior gets a sentence from its records: how it stopped, whether
     its val IoU was still rising beyond the noise, how it compared with the systems that beat the prior at
     the same step, and a threshold at the grid's edge; a system above the prior gets none."""
-    from volt3d.paper.results import _against_priors
+    from volt3d.paper.tables import _against_priors
 
     def summary(p2v_curve, stopped):
         return {"priors": {"category": {"iou": 0.406}, "global": {"iou": 0.194}},

@@ -11,8 +11,8 @@ import pytest
 
 import volt3d
 from volt3d import checkpoint, metrics
+from volt3d.checkpoint import shipped_data
 from volt3d.cli import main
-from volt3d.cli.engine import shipped_data
 from volt3d.data.binvox import read_binvox
 from volt3d.data.procedural import generate as gen
 from volt3d.data.procedural.shapes import FAMILIES

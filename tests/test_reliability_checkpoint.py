@@ -15,6 +15,7 @@ from reliability import flip_bit
 
 import volt3d
 from volt3d import checkpoint as ck
+from volt3d import fileio
 from volt3d.models import create_model
 
 
@@ -136,14 +137,15 @@ def test_non_finite_weights_are_refused(model, tmp_path, fault):
 def test_a_full_disk_keeps_the_previous_checkpoint(saved, model, monkeypatch, fault):
     case = fault("API", "`save_checkpoint` while the disk is full (ENOSPC from /dev/full)")
     before = {p.name: p.read_bytes() for p in saved.iterdir()}
-    mkstemp = ck.tempfile.mkstemp
+    temporary_path = fileio.temporary_path
 
-    def full(prefix="", suffix="", dir=None):
-        if prefix.startswith(".training_state.json"):
-            return os.open("/dev/full", os.O_WRONLY), f"{dir}/{prefix}x{suffix}"
-        return mkstemp(prefix=prefix, suffix=suffix, dir=dir)
+    def full(path):
+        tmp = temporary_path(path)
+        if path.name == "training_state.json":
+            tmp.symlink_to("/dev/full")  # where the atomic write puts its bytes first
+        return tmp
 
-    monkeypatch.setattr(ck.tempfile, "mkstemp", full)
+    monkeypatch.setattr(fileio, "temporary_path", full)
     with pytest.raises(OSError) as e:
         ck.save_checkpoint(saved, model, {"step": 6}, optimizer=torch.optim.AdamW(model.parameters()),
                            train_state={"step": 6})

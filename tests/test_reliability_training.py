@@ -19,7 +19,7 @@ import torch
 
 from volt3d import engine
 from volt3d.cli import main
-from volt3d.config import load_train_config
+from volt3d.recipe import load_train_config
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "benchmarks"))
 from bench_kill_resume import kill_resume  # noqa: E402
@@ -364,17 +364,18 @@ def test_ctrl_c_saves_a_checkpoint_and_exits_130(data, tiny_yaml, tmp_path, faul
 def test_a_full_disk_during_a_checkpoint_write_names_it_and_keeps_the_old_one(
         run, capsys, monkeypatch, fault):
     case = fault("training", "the disk fills up while checkpoints/last is written (ENOSPC, /dev/full)")
-    from volt3d import checkpoint
+    from volt3d import fileio
 
-    mkstemp = checkpoint.tempfile.mkstemp
+    temporary_path = fileio.temporary_path
 
-    def full_disk(prefix="", suffix="", dir=None):
-        if prefix.startswith(".model.safetensors"):
-            return os.open("/dev/full", os.O_WRONLY), str(Path(dir) / f"{prefix}full{suffix}")
-        return mkstemp(prefix=prefix, suffix=suffix, dir=dir)
+    def full_disk(path):
+        tmp = temporary_path(path)
+        if path.name == "model.safetensors":
+            tmp.symlink_to("/dev/full")  # where the atomic write puts its bytes first
+        return tmp
 
     before = files(run / "checkpoints")
-    monkeypatch.setattr(checkpoint.tempfile, "mkstemp", full_disk)
+    monkeypatch.setattr(fileio, "temporary_path", full_disk)
     code, err = cli(capsys, "train", "--resume", "--out", run, "--max-steps", 3)
     line = case.saw(one_error_line(err))
     last = run / "checkpoints"

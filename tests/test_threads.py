@@ -1,4 +1,4 @@
-"""The thread policy: the governor follows other processes' load; loader workers go to idle priority."""
+"""The thread policy: the governor follows the load of other processes; loader workers run niced, not idle."""
 
 from __future__ import annotations
 
@@ -46,12 +46,13 @@ def test_governor_waits_for_its_interval(restore_threads):
     assert gov.update() == 1 and torch.get_num_threads() == 1
 
 
-@pytest.mark.skipif(not hasattr(os, "SCHED_IDLE"), reason="SCHED_IDLE is Linux-only")
-def test_loader_worker_init_lowers_priority_of_its_process():
+@pytest.mark.skipif(not hasattr(os, "sched_getscheduler"), reason="scheduling policies are Linux-only")
+def test_loader_worker_init_lowers_priority_of_its_process_but_never_to_idle():
+    """Niced, but at the normal policy: SCHED_IDLE workers got no CPU beside another busy process."""
     code = ("import os; from volt3d.threads import loader_worker_init; loader_worker_init(0); "
-            "print(os.sched_getscheduler(0) == os.SCHED_IDLE, os.nice(0))")
+            "print(os.sched_getscheduler(0) == os.SCHED_OTHER, os.nice(0))")
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True)
-    assert out.stdout.split() == ["True", "19"]
+    assert out.stdout.split() == ["True", str(threads.LOADER_NICE)] and threads.LOADER_NICE > 0
 
 
 def test_configure_threads(restore_threads):

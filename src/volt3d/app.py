@@ -42,7 +42,7 @@ from typing import Any
 
 import numpy as np
 
-from volt3d.config import above, at_least, check_domains
+from volt3d.domains import above, at_least, check_domains
 from volt3d.images import MAX_FILE_BYTES, MAX_PIXELS, ImageError, prepare_image
 
 logger = logging.getLogger(__name__)

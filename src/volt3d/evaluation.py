@@ -2,7 +2,7 @@
 
 The threshold is chosen on val and applied to test; IoU (sample-weighted and class mean), the max over
 thresholds (labelled, for published numbers only) and F-Score@1 % per number of views and per category.
-The loop itself is :func:`volt3d.engine.predict`.
+The loop itself is :func:`volt3d.prediction.predict`.
 
 Under ``torchrun`` each process scores its own block of the objects (``distributed.shard``) and the
 per-object scores are gathered, so every rank holds the results of all; rank 0 writes them.
@@ -22,12 +22,21 @@ from pathlib import Path
 import numpy as np
 
 from volt3d import metrics
-from volt3d.checkpoint import atomic_write_json, load_model, pretrained_name, update_meta
+from volt3d.checkpoint import load_model, pretrained_name, update_meta
 from volt3d.config import apply_overrides
-from volt3d.data.r2n2 import ShapeNetR2N2, load_split, rendering_dir, rendering_names, split_items
+from volt3d.data.batching import make_loader
+from volt3d.data.r2n2 import (
+    ShapeNetR2N2,
+    load_split,
+    rendering_dir,
+    rendering_names,
+    resolve_split_file,
+    split_items,
+)
 from volt3d.data.transforms import Preprocess, PreprocessConfig
 from volt3d.distributed import DistInfo, gather, setup_distributed, shard
-from volt3d.engine import _loader, _split_file, predict
+from volt3d.fileio import atomic_write_json
+from volt3d.prediction import predict
 
 logger = logging.getLogger(__name__)
 
@@ -76,7 +85,7 @@ def evaluate(checkpoint: str | Path, data_root: str | Path, split_file: str | Pa
     if not views or views[0] < 1:
         raise ValueError(f"views must be positive view counts, found {views}")
     pre = apply_overrides(PreprocessConfig(input_size=model.input_size), dict(meta.get("preprocess") or {}))
-    split_file = _split_file(data_root, split_file)
+    split_file = resolve_split_file(data_root, split_file)
     entries = load_split(split_file)
     names = {e["taxonomy_id"]: e["taxonomy_name"] for e in entries}
     common = dict(root=data_root, split_file=split_file, categories=categories,
@@ -87,58 +96,22 @@ def evaluate(checkpoint: str | Path, data_root: str | Path, split_file: str | Pa
     val_views = val_views or views[-1]
     threshold, source, val_iou = float(meta.get("threshold", 0.3)), "checkpoint", {}
     if split_items(entries, "val", categories):
-        val_set = ShapeNetR2N2(split="val", n_views=val_views, **common)
-        _check_views(val_set, [val_views])
-        mine = shard(len(val_set), info.rank, info.world)
-        ious = [metrics.iou_batch(p, v, thresholds) for p, v, _ in
-                predict(model, _loader(val_set, indices=mine, **loader_kw), **run_kw,
-                        progress=f"val @{val_views} views" if progress else None)]
-        ious = _gathered(info, ious, (0, len(thresholds)))
-        threshold, source = metrics.choose_threshold(ious, thresholds), "val"
-        val_iou = {str(t): float(x) for t, x in zip(thresholds, ious.mean(0), strict=True)}
+        threshold, val_iou = _val_threshold(model, ShapeNetR2N2(split="val", n_views=val_views, **common),
+                                            val_views, thresholds, loader_kw, run_kw, progress)
+        source = "val"
     else:
         warnings.warn(f"no val objects in {split_file or 'the packaged split'}; using the checkpoint's "
                       f"threshold {threshold}", RuntimeWarning, stacklevel=2)
     eval_t = list(thresholds) + ([threshold] if threshold not in thresholds else [])
-    ti, nt = eval_t.index(threshold), len(thresholds)
 
     ctx = multiprocessing.get_context("fork") if "fork" in multiprocessing.get_all_start_methods() else None
     pool = ProcessPoolExecutor(fscore_workers, mp_context=ctx) if fscore_workers > 1 and ctx else None
     per_view = {}
     try:
         for m in views:
-            test_set = ShapeNetR2N2(split="test", n_views=m, **common)
-            _check_views(test_set, [m])
-            mine = shard(len(test_set), info.rank, info.world)
-            ious, fs, tax = [], [], []
-            for p, v, t in predict(model, _loader(test_set, indices=mine, **loader_kw), **run_kw,
-                                   progress=f"test @{m} views" if progress else None):
-                ious.append(metrics.iou_batch(p, v, eval_t))
-                first = mine.start + len(tax)  # index of p[0] among all test objects
-                keep = len(p) if fscore_max_objects is None else max(0, fscore_max_objects - first)
-                if keep:
-                    fs.append(_fscores(pool, p[:keep].numpy(), v[:keep].numpy(), threshold))
-                tax += t
-            ious = _gathered(info, ious, (0, len(eval_t)))
-            fs = _gathered(info, [f.result() if hasattr(f, "result") else f for f in fs], (0,))
-            tax = [t for part in gather(info, tax) for t in part]
-            s_iou = metrics.summarize(ious[:, ti], tax)
-            s_f = metrics.summarize(fs, tax[: len(fs)]) if len(fs) else {"overall": None, "class_mean": None,
-                                                                         "per_category": {}}
-            mean_t = ious[:, :nt].mean(0)
-            per_view[str(m)] = {
-                "n": len(tax), "iou": s_iou["overall"], "iou_class_mean": s_iou["class_mean"],
-                "iou_max_over_thresholds": float(mean_t.max()),
-                "iou_per_threshold": {str(t): float(x) for t, x in zip(thresholds, mean_t, strict=True)},
-                "fscore": s_f["overall"], "fscore_class_mean": s_f["class_mean"], "fscore_n": len(fs),
-                "per_category": {c: {"name": names.get(c, c), "n": d["n"], "iou": d["mean"],
-                                     "fscore": s_f["per_category"].get(c, {}).get("mean")}
-                                 for c, d in s_iou["per_category"].items()}}
-            if info.main:
-                r = per_view[str(m)]
-                fscore = "none" if r["fscore"] is None else f"{r['fscore']:.4f}"
-                logger.info(f"views {m:>2}: IoU {r['iou']:.4f} (class mean {r['iou_class_mean']:.4f}, "
-                            f"max over thresholds {r['iou_max_over_thresholds']:.4f}), F-Score@1% {fscore}")
+            per_view[str(m)] = _test_at(model, ShapeNetR2N2(split="test", n_views=m, **common), m, eval_t,
+                                        thresholds, threshold, names, pool, fscore_max_objects, loader_kw,
+                                        run_kw, progress)
     finally:
         if pool is not None:
             pool.shutdown()
@@ -146,20 +119,81 @@ def evaluate(checkpoint: str | Path, data_root: str | Path, split_file: str | Pa
     results = {"model": meta["model"], "checkpoint": str(checkpoint), "threshold": threshold,
                "threshold_source": source, "thresholds": list(thresholds), "val_views": val_views,
                "val_iou": val_iou, "data_root": str(data_root), "per_view": per_view}
-    if not info.main:
-        return results
-    if source == "val" and pretrained_name(checkpoint) is None:  # a shipped model is never rewritten
+    if info.main:
+        _write(results, checkpoint, meta, out)
+    return results
+
+
+def _val_threshold(model, val_set: ShapeNetR2N2, val_views: int, thresholds: Sequence[float], loader_kw: dict,
+                   run_kw: dict, progress: bool) -> tuple[float, dict[str, float]]:
+    """The threshold of the best sample-weighted mean val IoU at ``val_views`` views, and the mean val IoU
+    at each of ``thresholds``."""
+    info = run_kw["info"]
+    _check_views(val_set, [val_views])
+    mine = shard(len(val_set), info.rank, info.world)
+    ious = [metrics.iou_batch(p, v, thresholds) for p, v, _ in
+            predict(model, make_loader(val_set, indices=mine, **loader_kw), **run_kw,
+                    progress=f"val @{val_views} views" if progress else None)]
+    ious = _gathered(info, ious, (0, len(thresholds)))
+    val_iou = {str(t): float(x) for t, x in zip(thresholds, ious.mean(0), strict=True)}
+    return metrics.choose_threshold(ious, thresholds), val_iou
+
+
+def _test_at(model, test_set: ShapeNetR2N2, m: int, eval_t: list[float], thresholds: Sequence[float],
+             threshold: float, names: dict[str, str], pool: ProcessPoolExecutor | None,
+             fscore_max_objects: int | None, loader_kw: dict, run_kw: dict, progress: bool) -> dict:
+    """The test results from the first ``m`` renderings of each object: IoU at ``threshold`` (sample-weighted
+    and class mean) and at each of ``thresholds``, F-Score@1 % at ``threshold``, per category too."""
+    info = run_kw["info"]
+    ti, nt = eval_t.index(threshold), len(thresholds)
+    _check_views(test_set, [m])
+    mine = shard(len(test_set), info.rank, info.world)
+    ious, fs, tax = [], [], []
+    for p, v, t in predict(model, make_loader(test_set, indices=mine, **loader_kw), **run_kw,
+                           progress=f"test @{m} views" if progress else None):
+        ious.append(metrics.iou_batch(p, v, eval_t))
+        first = mine.start + len(tax)  # index of p[0] among all test objects
+        keep = len(p) if fscore_max_objects is None else max(0, fscore_max_objects - first)
+        if keep:
+            fs.append(_fscores(pool, p[:keep].numpy(), v[:keep].numpy(), threshold))
+        tax += t
+    ious = _gathered(info, ious, (0, len(eval_t)))
+    fs = _gathered(info, [f.result() if hasattr(f, "result") else f for f in fs], (0,))
+    tax = [t for part in gather(info, tax) for t in part]
+    s_iou = metrics.summarize(ious[:, ti], tax)
+    s_f = metrics.summarize(fs, tax[: len(fs)]) if len(fs) else {"overall": None, "class_mean": None,
+                                                                 "per_category": {}}
+    mean_t = ious[:, :nt].mean(0)
+    r = {
+        "n": len(tax), "iou": s_iou["overall"], "iou_class_mean": s_iou["class_mean"],
+        "iou_max_over_thresholds": float(mean_t.max()),
+        "iou_per_threshold": {str(t): float(x) for t, x in zip(thresholds, mean_t, strict=True)},
+        "fscore": s_f["overall"], "fscore_class_mean": s_f["class_mean"], "fscore_n": len(fs),
+        "per_category": {c: {"name": names.get(c, c), "n": d["n"], "iou": d["mean"],
+                             "fscore": s_f["per_category"].get(c, {}).get("mean")}
+                         for c, d in s_iou["per_category"].items()}}
+    if info.main:
+        fscore = "none" if r["fscore"] is None else f"{r['fscore']:.4f}"
+        logger.info(f"views {m:>2}: IoU {r['iou']:.4f} (class mean {r['iou_class_mean']:.4f}, "
+                    f"max over thresholds {r['iou_max_over_thresholds']:.4f}), F-Score@1% {fscore}")
+    return r
+
+
+def _write(results: dict, checkpoint: str | Path, meta: dict, out: str | Path | None) -> None:
+    """Store a val threshold into the checkpoint (a shipped model is never rewritten); write
+    ``results.json`` and ``results.md`` to ``out`` (default :func:`eval_dir`)."""
+    if results["threshold_source"] == "val" and pretrained_name(checkpoint) is None:
         try:
-            update_meta(checkpoint, threshold=threshold, threshold_source="val",
-                        metrics={**meta.get("metrics", {}), "val_iou": val_iou, "val_views": val_views})
+            update_meta(checkpoint, threshold=results["threshold"], threshold_source="val",
+                        metrics={**meta.get("metrics", {}), "val_iou": results["val_iou"],
+                                 "val_views": results["val_views"]})
         except FileNotFoundError as e:  # a legacy .pth with its meta inside: nothing to update
-            warnings.warn(f"threshold not stored: {e}", RuntimeWarning, stacklevel=2)
+            warnings.warn(f"threshold not stored: {e}", RuntimeWarning, stacklevel=3)
     out = Path(out) if out is not None else eval_dir(checkpoint)
     atomic_write_json(out / "results.json", results)
     from volt3d.report import results_tables
 
     (out / "results.md").write_text(results_tables(results) + "\n")
-    return results
 
 
 def _gathered(info: DistInfo, parts: list[np.ndarray], empty: tuple[int, ...]) -> np.ndarray:

@@ -26,6 +26,7 @@ import torch
 import trimesh
 from PIL import Image
 
+from volt3d.fileio import atomic_write_bytes
 from volt3d.images import FRAME, OBJECT_FILL, ImageSource, PreparedView, prepare_image
 
 MAX_VIEWS = 64
@@ -223,19 +224,6 @@ def to_mesh(grid: Any, threshold: float = 0.3, method: str = "marching_cubes",
     return mesh
 
 
-def _atomic_write(path: Path, payload: bytes) -> None:
-    """``payload`` to ``path`` through a temporary name beside it; an OSError (disk full, read-only) names
-    ``path`` and leaves neither a partial file nor the temporary behind."""
-    tmp = path.with_name(f".{path.name}.{os.getpid()}.tmp")
-    try:
-        tmp.write_bytes(payload)
-        os.replace(tmp, path)
-    except OSError as e:
-        raise OSError(e.errno, f"cannot write {path}: {e.strerror or e}", str(path)) from e
-    finally:
-        tmp.unlink(missing_ok=True)
-
-
 def save(grid_or_mesh: Any, path: str | os.PathLike, *, threshold: float = 0.3,
          method: str = "marching_cubes", smooth: bool = False) -> Path:
     """Write a grid or a mesh to ``path``, the format chosen by its extension.
@@ -256,16 +244,16 @@ def save(grid_or_mesh: Any, path: str | os.PathLike, *, threshold: float = 0.3,
         if ext == ".npy":
             buffer = io.BytesIO()
             np.save(buffer, grid)
-            _atomic_write(path, buffer.getvalue())
+            atomic_write_bytes(path, buffer.getvalue())
         else:
             from volt3d.data.binvox import binvox_bytes
 
-            _atomic_write(path, binvox_bytes(grid > threshold, scale=1.0, translate=(0.0, 0.0, 0.0)))
+            atomic_write_bytes(path, binvox_bytes(grid > threshold, scale=1.0, translate=(0.0, 0.0, 0.0)))
         return path
     mesh = grid_or_mesh if isinstance(grid_or_mesh, trimesh.Trimesh) else to_mesh(
         grid_or_mesh, threshold, method=method, smooth=smooth)
     payload = mesh.export(file_type=ext[1:])
-    _atomic_write(path, payload.encode() if isinstance(payload, str) else payload)
+    atomic_write_bytes(path, payload.encode() if isinstance(payload, str) else payload)
     return path
 
 

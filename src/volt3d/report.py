@@ -17,22 +17,36 @@ An evaluation result::
 from __future__ import annotations
 
 import base64
+import functools
 import html
 import json
 import os
 from pathlib import Path
 from typing import Any
 
-PAPER_NAMES = {"volt": "VolT", "voltplus": "VolT+", "evolt": "EVolT", "r2n2": "3D-R2N2", "3dr2n2": "3D-R2N2",
-               "attsets": "AttSets", "pix2voxf": "Pix2Vox-F", "pix2voxa": "Pix2Vox-A",
-               "pix2voxppf": "Pix2Vox++/F", "pix2voxppa": "Pix2Vox++/A"}
+
+def _spelling(name: str) -> str:
+    # One spelling of a model's name: lower case, "+" as "p", letters and digits only ("Pix2Vox++/A",
+    # "pix2vox_pp_a" -> "pix2voxppa").
+    return "".join(c for c in name.lower().replace("+", "p") if c.isalnum())
+
+
+@functools.cache
+def _paper_names() -> dict[str, str]:
+    """Every spelling of a registered model's name or paper name -> its paper name."""
+    from volt3d.models import display_name, list_models  # imports torch: only when a name is shown
+
+    names = {name: display_name(name) for name in list_models()}
+    return {**{_spelling(shown): shown for shown in names.values()},
+            **{_spelling(name): shown for name, shown in names.items()}}
 
 
 def display_name(spec: dict) -> str:
-    """The paper's name for a model spec ``{"name", "preset"}``, e.g. ``EVolT (small)``."""
+    """The paper's name for a model spec ``{"name", "preset"}``, e.g. ``EVolT (small)``; a name the
+    registry does not know, in any spelling, is shown as it is."""
     raw = str(spec.get("name", "?"))
-    key = "".join(c for c in raw.lower().replace("+", "p") if c.isalnum())
-    name = PAPER_NAMES.get(key, PAPER_NAMES.get(key.replace("plus", "p"), raw))
+    key, names = _spelling(raw), _paper_names()
+    name = names.get(key, names.get(key.replace("plus", "p"), raw))
     return f"{name} ({spec['preset']})" if spec.get("preset") else name
 
 

@@ -1,6 +1,8 @@
 """A run directory's lock, and the clean-up of what an interrupted write left in it.
 
-One training process at a time writes a run directory. :class:`RunLock` holds ``RUN/.lock``: a POSIX
+One training process at a time writes a run directory, and this module holds what it writes besides the
+checkpoints: :class:`RunLog` (``metrics.jsonl``, TensorBoard) and :func:`write_run_files` (the resolved
+config and the command). :class:`RunLock` holds ``RUN/.lock``: a POSIX
 record lock (``fcntl.lockf``), which the kernel drops when its process ends, however it ends, so the lock
 of a process that was killed is simply taken over; unlike ``flock`` it is not inherited by the DataLoader
 workers a run forks, which outlive a killed parent by a few seconds. The file records the holder's pid,
@@ -16,6 +18,7 @@ lock held, so no live writer's temporaries are touched.
 from __future__ import annotations
 
 import errno
+import json
 import logging
 import os
 import shutil
@@ -117,3 +120,50 @@ def remove_stale_temporaries(*folders: str | os.PathLike) -> list[Path]:
         logger.info(f"removed {len(removed)} temporary file(s) left by an interrupted write: "
                     + ", ".join(str(p) for p in removed[:5]) + (" ..." if len(removed) > 5 else ""))
     return removed
+
+
+class RunLog:
+    """``metrics.jsonl`` (one JSON object per line, each with its wall-clock ``time``) and TensorBoard
+    scalars (nested mappings as ``key/sub``), written by rank 0 only."""
+
+    def __init__(self, run: Path, *, tensorboard: bool):
+        self.path = run / "metrics.jsonl"
+        self.writer = None
+        if tensorboard:
+            from torch.utils.tensorboard import SummaryWriter
+
+            self.writer = SummaryWriter(str(run / "tensorboard"))
+
+    def __call__(self, record: dict) -> None:
+        try:
+            with open(self.path, "a") as f:
+                f.write(json.dumps({"time": time.time(), **record}) + "\n")
+        except OSError as e:
+            raise OSError(e.errno, f"cannot write {self.path}: {e.strerror or e}", str(self.path)) from e
+        if self.writer is not None:
+            for key, value in record.items():
+                if isinstance(value, dict):
+                    for k, v in value.items():
+                        if isinstance(v, float | int):
+                            self.writer.add_scalar(f"{key}/{k}", v, record["step"])
+                elif isinstance(value, float | int) and key not in ("step", "epoch"):
+                    self.writer.add_scalar(key, value, record["step"])
+            self.writer.flush()
+
+    def close(self) -> None:
+        if self.writer is not None:
+            self.writer.close()
+
+
+def write_run_files(run: Path, config: dict, command: str | None, resumed: bool) -> None:
+    """``config.json`` and ``config.yaml`` (the resolved config), and the command appended to
+    ``command.txt`` (marked ``# resumed`` when it continues the run)."""
+    import yaml
+
+    from volt3d.fileio import atomic_write_json, atomic_write_text
+
+    atomic_write_json(run / "config.json", config)
+    atomic_write_text(run / "config.yaml", yaml.safe_dump(json.loads(json.dumps(config)), sort_keys=False))
+    if command:
+        with open(run / "command.txt", "a") as f:
+            f.write(("# resumed\n" if resumed else "") + command + "\n")

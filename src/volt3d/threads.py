@@ -10,13 +10,14 @@ Measured on the 2-core development machine (``benchmarks/README.md``, thread-pol
   :class:`ThreadGovernor` measures, every few seconds, how much CPU *other* processes use and sets
   threads = cores − (cores others keep busy), at least one: 51 % of the idle speed under that load
   for a training step, 61-64 % end to end. ``--threads N`` fixes N instead.
-- **DataLoader workers run at idle priority** (``SCHED_IDLE``, niced; :func:`loader_worker_init`),
-  one torch thread each (PyTorch's own setting in workers). They use the cycles the training threads
-  leave (Python between kernels, the optimiser's serial parts) instead of preempting one of them and
-  stalling the other at a barrier: two normal-priority workers beside two training threads were
-  slower than loading in the main process (68 vs 92 objects/s); at idle priority they matched it
-  while keeping the loading off the critical path (112 with compile). Their CPU time is counted as
-  "nice" by the kernel, so the governor does not mistake them for competing load.
+- **DataLoader workers run niced, at normal policy** (nice 10; :func:`loader_worker_init`), one torch
+  thread each (PyTorch's own setting in workers). From the pre-decoded store a worker's batch is a gather
+  and a few scalar draws (``volt3d.data.batching``): a few per cent of a core, so it needs a share of the
+  CPU, not the cycles the training threads leave. ``SCHED_IDLE``, which suited the PNG-decoding workers
+  beside two training threads, starved them beside any other CPU-bound process: training then waited on
+  the loader (``benchmarks/README.md``, end-to-end table, idle and loaded). At nice 10 a worker gets about
+  a tenth of a core against a normal-priority process and the rest only when it is free; its CPU time is
+  still counted as "nice" by the kernel, so the governor does not mistake it for competing load.
 """
 
 from __future__ import annotations
@@ -48,14 +49,16 @@ def configure_threads(threads: int | None = None) -> int:
     return n
 
 
+LOADER_NICE = 10
+
+
 def loader_worker_init(worker_id: int) -> None:
-    """``worker_init_fn`` of every volt3d DataLoader: idle scheduling priority (see the module
-    docstring); silently left as it is where the OS refuses. Workers ignore Ctrl-C (SIGINT reaches the
-    whole process group): the main process decides what an interrupt means and stops them itself."""
+    """``worker_init_fn`` of every volt3d DataLoader: nice :data:`LOADER_NICE` (see the module docstring);
+    silently left as it is where the OS refuses. Workers ignore Ctrl-C (SIGINT reaches the whole process
+    group): the main process decides what an interrupt means and stops them itself."""
     signal.signal(signal.SIGINT, signal.SIG_IGN)
     try:
-        os.nice(19)
-        os.sched_setscheduler(0, os.SCHED_IDLE, os.sched_param(0))
+        os.nice(LOADER_NICE)
     except (AttributeError, OSError):
         pass
 

@@ -12,33 +12,12 @@ comments and docstrings of the dataclasses, so this list cannot drift from the c
 """
 
 
-def model_config(name: str, preset: str):
-    """The config dataclass instance that ``create_model(name, preset)`` builds its model from."""
-    from volt3d.models import list_models
-
-    if name in ("volt", "evolt", "volt_plus"):
-        from volt3d.models.volt import volt_config
-
-        return volt_config(preset, {}, diview=name == "evolt", plus=name == "volt_plus")
-    if name.startswith("pix2vox_"):
-        from volt3d.models.baselines.pix2vox import pix2vox_preset
-
-        return pix2vox_preset(name.removeprefix("pix2vox_"), preset)
-    if name == "r2n2":
-        from volt3d.models.baselines.r2n2 import r2n2_preset
-
-        return r2n2_preset(preset)
-    if name == "attsets":
-        from volt3d.models.baselines.attsets import attsets_preset
-
-        return attsets_preset(preset)
-    raise KeyError(f"unknown model {name!r}; registered models: {', '.join(list_models())}")
-
-
 def config_keys(preset: str = "small", model: str = "evolt") -> list[tuple[str, str, str, str]]:
     """``(key, type, default, meaning)`` of every key of a training run of ``model`` at ``preset``."""
-    from volt3d.config import apply_overrides, describe, train_config
+    from volt3d.config import apply_overrides, describe
     from volt3d.data.transforms import PreprocessConfig
+    from volt3d.models import model_config
+    from volt3d.recipe import train_config
 
     cfg = train_config(preset)
     pre = apply_overrides(PreprocessConfig(), cfg.preprocess)

@@ -27,7 +27,7 @@ def _generate(args: argparse.Namespace) -> int:
 
 
 def _root(args: argparse.Namespace) -> Path:
-    # The dataset root, positional (as before) or --data, as every other command spells it.
+    # The dataset root, positional or --data, as every other command spells it.
     if args.root is not None and args.data is not None and args.root != args.data:
         raise ValueError(f"two dataset roots: {args.root} and --data {args.data}; give one")
     if args.root is None and args.data is None:
@@ -76,7 +76,13 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     )
     data.set_defaults(func=lambda _args: data.print_help() or 2)
     sub = data.add_subparsers(dest="data_command", metavar="SUBCOMMAND")
+    _add_generate(sub)
+    _add_check(sub)
+    _add_show(sub)
+    _add_gap(sub)
 
+
+def _add_generate(sub: argparse._SubParsersAction) -> None:
     gen = sub.add_parser(
         "generate",
         help="write a procedural ShapeNet (13 categories) in the exact R2N2 format",
@@ -111,6 +117,8 @@ def register(subparsers: argparse._SubParsersAction) -> None:
                           "textures, flat coloured parts, per-material highlights)")
     gen.set_defaults(func=_generate)
 
+
+def _add_check(sub: argparse._SubParsersAction) -> None:
     chk = sub.add_parser(
         "check",
         help="list every problem of a dataset root; exit 1 if there is any",
@@ -132,6 +140,8 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     )
     chk.set_defaults(func=_check)
 
+
+def _add_show(sub: argparse._SubParsersAction) -> None:
     show = sub.add_parser(
         "show",
         help="draw an object's 24 views beside its voxels (PNG contact sheet)",
@@ -144,6 +154,8 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     show.add_argument("--out", type=Path, required=True, help="output PNG path, e.g. sheet.png")
     show.set_defaults(func=_show)
 
+
+def _add_gap(sub: argparse._SubParsersAction) -> None:
     gap = sub.add_parser(
         "gap",
         help="measure the procedural-to-real domain gap (table, JSON, figure)",

@@ -37,15 +37,9 @@ def _views(text: str) -> list[int]:
 
 
 def _train_config(args: argparse.Namespace):
-    from volt3d.config import (
-        ConfigError,
-        TrainConfig,
-        apply_overrides,
-        load_train_config,
-        parse_pairs,
-        read_config_file,
-        train_config,
-    )
+    from volt3d.config import apply_overrides, parse_pairs, read_config_file
+    from volt3d.domains import ConfigError
+    from volt3d.recipe import TrainConfig, load_train_config, train_config
 
     flags = {"model": args.model, "preset": args.preset, "data_root": args.data, "out_dir": args.out,
              "split_file": args.split_file, "epochs": args.epochs, "max_steps": args.max_steps,
@@ -87,7 +81,7 @@ FLAGS = {"model": "--model", "preset": "--preset", "data_root": "--data", "out_d
 
 def _saved_config(path: Path, config_class, apply_overrides):
     """The configuration a run saved (``RUN/config.json``), the base of ``--resume``; errors name the file."""
-    from volt3d.config import ConfigError
+    from volt3d.domains import ConfigError
 
     try:
         saved = json.loads(path.read_text())
@@ -189,159 +183,9 @@ def cmd_report(args: argparse.Namespace) -> int:
     return 0
 
 
-# Measured on the 2-core machine: bf16 autocast doubles fp32 throughput (AMX); BCE + Dice reaches a given
-# val IoU in fewer steps than BCE alone; the horizontal flip (images mirrored, voxels not, as the field
-# does) is off, since it makes the targets inconsistent and a 10-minute run cannot afford the noise.
-DEMO_TRAIN = {"batch_size": 16, "n_views_range": [2, 8], "val_views": 8, "val_every": 4, "lr": 2e-3,
-              "warmup_steps": 30, "epochs": 10_000, "log_every": 10, "loss": "bce+dice", "bf16": True,
-              "channels_last": True, "preprocess": {"horizontal_flip": False}}
-
-
-DEMO_STEPS = 3000
-DEMO_CAP_MINUTES = 20.0
-
-
-def run_demo(out: Path, *, per_category: int = 40, steps: int = DEMO_STEPS, minutes: float = DEMO_CAP_MINUTES,
-             workers: int = 2, seed: int = 0, views: tuple[int, ...] = EVAL_VIEWS, progress: bool = True,
-             device: str = "auto", unseen_per_category: int | None = None, **train_overrides) -> Path:
-    """The demo's steps, each skipped when its output exists (so a rerun resumes): returns report.html.
-
-    Training is budgeted by optimiser ``steps``, so the result does not depend on how busy the machine
-    is; ``minutes`` is only a cap, set well above the time the steps take on an idle 2-core machine
-    (the LR schedule follows the steps unless the run falls below about half that speed).
-    ``unseen_per_category``: objects per category of the comparison with the shipped model (default
-    UNSEEN_PER_CATEGORY; 0: no comparison)."""
-    from volt3d.config import load_train_config
-    from volt3d.data.check import check_dataset
-    from volt3d.data.procedural.generate import generate_dataset
-    from volt3d.engine import train
-    from volt3d.evaluation import eval_dir, evaluate
-
-    out.mkdir(parents=True, exist_ok=True)
-    data, run = out / "data", out / "evolt-small"
-    step = _stepper()
-    step(f"1/6 procedural ShapeNet: 13 categories × {per_category} objects in {data}")
-    generate_dataset(data, per_category=per_category, seed=seed, workers=workers, progress=progress)
-    problems = check_dataset(data)
-    if problems:
-        raise RuntimeError(f"generated dataset {data} has {len(problems)} problems, e.g. "
-                           + "; ".join(problems[:5]))
-    step(f"2/6 train EVolT-small for {steps} steps (at most {minutes:g} min) -> {run}")
-    cfg = load_train_config(None, None, {"model": "evolt", "preset": "small", "data_root": str(data),
-                                         "out_dir": str(run), "max_steps": steps,
-                                         "time_budget_minutes": minutes, "seed": seed,
-                                         "num_workers": workers, "progress": progress, "device": device,
-                                         **DEMO_TRAIN, **train_overrides})
-    train(cfg, resume=True, command=f"volt3d demo --out {shlex.quote(str(out))}")
-    best = run / "checkpoints" / "best"
-    results = eval_dir(best) / "results.json"
-    step(f"3/6 evaluate at {','.join(map(str, views))} views -> {results}")
-    if not results.is_file():
-        evaluate(best, data, views=views, num_workers=workers, fscore_workers=workers, device=device,
-                 progress=progress)
-    unseen = UNSEEN_PER_CATEGORY if unseen_per_category is None else unseen_per_category
-    compare = _compare_with_shipped(out, best, per_category, views, workers, progress, step, device=device,
-                                    unseen=unseen) if unseen > 0 else []
-    step(f"4/6 analyze -> {run / 'analysis'}")
-    if not (run / "analysis" / "analysis.json").is_file():
-        from volt3d.analysis import analyze_checkpoints
-
-        analyze_checkpoints([best], data, run / "analysis", n_views=max(views), device=device,
-                            progress=progress)
-    step("5/6 export one test reconstruction")
-    _export_example(best, data, run, max(views), device=device)
-    step("6/6 report")
-    from volt3d.report import write_report
-
-    return write_report([run, *compare], out)
-
-
-UNSEEN_PER_CATEGORY = 8
-
-
-def shipped_data(name: str = "evolt-small"):
-    """(objects per category, seed, generator) of the set whose split the shipped model ``name`` was
-    trained and chosen on (its meta's ``pretrained.data``; docs/pretrained.md): the test split of that
-    set is what the model never saw."""
-    from volt3d.checkpoint import load_meta
-    from volt3d.data.procedural.generate import GeneratorConfig
-
-    data = load_meta(name)["pretrained"]["data"]
-    return data["per_category"], data["seed"], GeneratorConfig(**data["generator"])
-
-
-def _compare_with_shipped(out: Path, best: Path, per_category: int, views, workers: int, progress: bool,
-                          step, *, device: str = "auto", unseen: int = UNSEEN_PER_CATEGORY) -> list[Path]:
-    """Score the demo's model and the shipped ``evolt-small`` on the same objects, unseen by both: the first
-    ``unseen`` objects of each category of the shipped model's test split whose index is at least
-    ``per_category`` (the demo's objects are indices 0 .. per_category - 1 of the same generator, so with
-    the same seed most of them are in the shipped model's training split). Each model keeps its own val
-    threshold. Returns the two run-like directories (``eval/results.json``, ``command.txt``) for the report;
-    none without a shipped model."""
-    import warnings
-
-    from volt3d.checkpoint import resolve
-    from volt3d.data.procedural.generate import generate_objects, split_indices
-    from volt3d.data.procedural.shapes import FAMILIES
-    from volt3d.evaluation import evaluate
-
-    try:
-        resolve("evolt-small")
-    except FileNotFoundError as e:
-        logger.warning(f"no shipped model to compare with: {e}")
-        return []
-    data, (n, seed, generator) = out / "unseen", shipped_data()
-    dirs = {"demo-evolt-small": best, "pretrained-evolt-small": "evolt-small"}
-    step(f"3/6 the demo's model and the shipped evolt-small on {unseen} unseen objects per category")
-    if not (data / "ShapeNet.json").is_file():
-        generate_objects(data, {t: [i for i in split_indices(n, seed, t, "test") if i >= per_category]
-                                [:unseen] for t in FAMILIES}, seed, generator)
-    for name, ckpt in dirs.items():
-        d = out / "compare" / name
-        if not (d / "eval" / "results.json").is_file():
-            with warnings.catch_warnings():  # no val objects here: each model keeps its own val threshold
-                warnings.simplefilter("ignore", RuntimeWarning)
-                evaluate(ckpt, data, views=views, out=d / "eval", num_workers=workers, fscore_workers=workers,
-                         device=device, progress=progress)
-            (d / "command.txt").write_text(f"volt3d evaluate --checkpoint {ckpt} --data {data} "
-                                           f"--views {','.join(map(str, views))}\n")
-    return [out / "compare" / name for name in dirs]
-
-
-def _stepper():
-    start = time.perf_counter()
-
-    def step(msg: str) -> None:
-        logger.info(f"[{(time.perf_counter() - start) / 60:5.1f} min] {msg}")
-    return step
-
-
-def _export_example(checkpoint: Path, data: Path, run: Path, n_views: int, *, device: str = "auto") -> Path:
-    """The first test object's reconstruction from its first ``n_views`` renders: a .glb mesh (via
-    ``volt3d.inference``) and the probabilities as .npy."""
-    import numpy as np
-
-    from volt3d.data.r2n2 import load_split, rendering_dir, rendering_names, split_items
-
-    t, m = split_items(load_split(data / "ShapeNet.json"), "test")[0]
-    d = rendering_dir(data, t, m)
-    images = [d / n for n in rendering_names(d)[:n_views]]
-    from volt3d import inference
-
-    model = inference.load(checkpoint, device=device)
-    grid = model.reconstruct(images)
-    np.save(run / f"reconstruction_{t}_{m}.npy", grid)
-    path = run / f"reconstruction_{t}_{m}.glb"
-    try:
-        inference.save(grid, path, threshold=model.threshold)
-    except ValueError as e:  # e.g. nothing above the threshold: keep the probabilities only
-        logger.warning(f"no mesh for test object {t}/{m}: {e}")
-        return path.with_suffix(".npy")
-    logger.info(f"reconstruction of test object {t}/{m} from {len(images)} views: {path}")
-    return path
-
-
 def cmd_demo(args: argparse.Namespace) -> int:
+    from volt3d.demo import run_demo
+
     _threads(args)
     t = time.perf_counter()
     report = run_demo(Path(args.out), per_category=args.per_category, steps=args.steps, minutes=args.minutes,
@@ -390,24 +234,30 @@ DESCRIPTIONS = {
 
 def register(subparsers: argparse._SubParsersAction) -> None:
     """Add ``train``, ``evaluate``, ``analyze``, ``report`` and ``demo``."""
-    from volt3d.cli import (
-        CHECKPOINT_HELP,
-        DATA_HELP,
-        DEVICE_HELP,
-        THREADS_HELP,
-        WORKERS_HELP,
-        deprecated_alias,
-    )
+    _add_train(subparsers)
+    _add_evaluate(subparsers)
+    _add_analyze(subparsers)
+    _add_report(subparsers)
+    _add_demo(subparsers)
 
-    def parser(name: str, func, **kw) -> argparse.ArgumentParser:
-        short, long = DESCRIPTIONS[name]
-        p = subparsers.add_parser(name, help=short, description=long, **kw)
-        if name != "report":
-            p.add_argument("--threads", type=int, default=None, metavar="N", help=THREADS_HELP)
-        p.set_defaults(func=func)
-        return p
 
-    p = parser("train", cmd_train, epilog=TRAIN_EPILOG, formatter_class=argparse.RawDescriptionHelpFormatter)
+def _parser(subparsers: argparse._SubParsersAction, name: str, func, **kw) -> argparse.ArgumentParser:
+    """The subcommand ``name`` (help from :data:`DESCRIPTIONS`, ``--threads`` but for ``report``)."""
+    from volt3d.cli import THREADS_HELP
+
+    short, long = DESCRIPTIONS[name]
+    p = subparsers.add_parser(name, help=short, description=long, **kw)
+    if name != "report":
+        p.add_argument("--threads", type=int, default=None, metavar="N", help=THREADS_HELP)
+    p.set_defaults(func=func)
+    return p
+
+
+def _add_train(subparsers: argparse._SubParsersAction) -> None:
+    from volt3d.cli import DATA_HELP, DEVICE_HELP
+
+    p = _parser(subparsers, "train", cmd_train, epilog=TRAIN_EPILOG,
+                formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("--model", default=None, help="registered model name (default evolt)")
     p.add_argument("--preset", default=None, choices=("small", "paper"),
                    help="model and training preset (default small)")
@@ -428,7 +278,11 @@ def register(subparsers: argparse._SubParsersAction) -> None:
                    help="print the resolved configuration (YAML, as RUN/config.yaml) and exit")
     p.add_argument("overrides", nargs="*", metavar="KEY=VALUE", help="TrainConfig overrides (see below)")
 
-    p = parser("evaluate", cmd_evaluate)
+
+def _add_evaluate(subparsers: argparse._SubParsersAction) -> None:
+    from volt3d.cli import CHECKPOINT_HELP, DATA_HELP, DEVICE_HELP, WORKERS_HELP, deprecated_alias
+
+    p = _parser(subparsers, "evaluate", cmd_evaluate)
     p.add_argument("--checkpoint", default="evolt-small", metavar="CKPT", help=CHECKPOINT_HELP)
     p.add_argument("--data", required=True, metavar="ROOT", help=DATA_HELP)
     p.add_argument("--split-file", default=None, metavar="JSON", help="default ROOT/ShapeNet.json")
@@ -445,7 +299,11 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     p.add_argument("--device", default="auto", help=DEVICE_HELP)
     p.add_argument("--bf16", action="store_true", help="bf16 autocast")
 
-    p = parser("analyze", cmd_analyze)
+
+def _add_analyze(subparsers: argparse._SubParsersAction) -> None:
+    from volt3d.cli import DATA_HELP, DEVICE_HELP
+
+    p = _parser(subparsers, "analyze", cmd_analyze)
     p.add_argument("--checkpoint", nargs="+", default=None, metavar="CKPT",
                    help="one or more checkpoints, run directories or shipped model names, compared side by "
                         "side (default evolt-small)")
@@ -460,11 +318,18 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     p.add_argument("--batch-size", type=int, default=4, help="objects per forward pass (default 4)")
     p.add_argument("--device", default="auto", help=DEVICE_HELP)
 
-    p = parser("report", cmd_report)
+
+def _add_report(subparsers: argparse._SubParsersAction) -> None:
+    p = _parser(subparsers, "report", cmd_report)
     p.add_argument("runs", nargs="+", metavar="RUN_DIR", help="run directories")
     p.add_argument("--out", default=None, metavar="DIR", help="default: the run (one run), else ./report")
 
-    p = parser("demo", cmd_demo)
+
+def _add_demo(subparsers: argparse._SubParsersAction) -> None:
+    from volt3d.cli import DEVICE_HELP
+    from volt3d.demo import DEMO_CAP_MINUTES, DEMO_STEPS, UNSEEN_PER_CATEGORY
+
+    p = _parser(subparsers, "demo", cmd_demo)
     p.add_argument("--out", default="runs/demo", metavar="DIR", help="default runs/demo")
     p.add_argument("--per-category", type=int, default=40, help="objects per category (default 40)")
     p.add_argument("--steps", type=int, default=DEMO_STEPS,

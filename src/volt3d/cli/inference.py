@@ -149,7 +149,7 @@ def run_app(args: argparse.Namespace) -> int:
     from volt3d.app import AppLimits, serve
 
     _threads(args)
-    from volt3d.config import ConfigError
+    from volt3d.domains import ConfigError
 
     flags = {"max_images": "--max-images", "max_pixels": "--max-megapixels", "max_bytes": "--max-file-mb",
              "max_request_pixels": "--max-request-megapixels", "max_request_seconds": "--max-request-seconds",

@@ -19,6 +19,8 @@ from pathlib import Path
 import numpy as np
 from trimesh.voxel.runlength import dense_to_rle, rle_to_dense
 
+from volt3d.fileio import atomic_write_bytes
+
 
 @dataclasses.dataclass(frozen=True, eq=False)
 class Voxels:
@@ -152,11 +154,6 @@ def write_binvox(
 ) -> Path:
     """Write ``occupancy`` (bool [x, y, z]) as binvox in the on-disk x-z-y run order.
 
-    Writes to a temporary file beside ``path`` and renames it, so a reader never sees half a file.
+    Written atomically (:func:`volt3d.fileio.atomic_write_bytes`), so a reader never sees half a file.
     """
-    path = Path(path)
-    payload = binvox_bytes(occupancy, scale=scale, translate=translate)
-    tmp = path.with_name(f".{path.name}.{os.getpid()}.tmp")
-    tmp.write_bytes(payload)
-    os.replace(tmp, path)
-    return path
+    return atomic_write_bytes(path, binvox_bytes(occupancy, scale=scale, translate=translate))

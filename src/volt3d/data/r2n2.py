@@ -17,6 +17,7 @@ field does; training draws a random subset (``"random"``), optionally with a ran
 from __future__ import annotations
 
 import importlib.resources
+import io
 import json
 import os
 from collections.abc import Iterator, Sequence
@@ -29,6 +30,7 @@ from PIL import Image
 
 from volt3d.data.binvox import read_binvox
 from volt3d.data.transforms import Preprocess, PreprocessConfig
+from volt3d.fileio import atomic_write_bytes
 
 SPLITS = ("train", "val", "test")
 RENDER_SIZE = 137
@@ -52,6 +54,17 @@ def load_split(split_file: str | os.PathLike | None = None) -> list[dict[str, An
         if missing:
             raise ValueError(f"{name}: entry {i} lacks keys {missing} (has {sorted(entry)})")
     return entries
+
+
+def resolve_split_file(data_root: str | os.PathLike, split_file: str | os.PathLike | None) -> Path | None:
+    """The split file of a root: ``split_file``, else ``ROOT/ShapeNet.json``, else None (the packaged
+    split)."""
+    if split_file is not None:
+        if not Path(split_file).is_file():
+            raise FileNotFoundError(f"split file {split_file} not found")
+        return Path(split_file)
+    own = Path(data_root) / "ShapeNet.json"
+    return own if own.is_file() else None
 
 
 def rendering_dir(root: str | os.PathLike, taxonomy_id: str, model_id: str) -> Path:
@@ -215,12 +228,9 @@ class ShapeNetR2N2(torch.utils.data.Dataset):
         path = self.cache_dir / taxonomy_id / f"{model_id}.npy"
         if not path.is_file():
             directory = rendering_dir(self.root, taxonomy_id, model_id)
-            stack = np.stack([read_png_rgba(directory / n) for n in names])
-            path.parent.mkdir(parents=True, exist_ok=True)
-            tmp = path.with_name(f".{path.name}.{os.getpid()}.tmp")
-            with open(tmp, "wb") as f:
-                np.save(f, stack)
-            os.replace(tmp, path)
+            buffer = io.BytesIO()
+            np.save(buffer, np.stack([read_png_rgba(directory / n) for n in names]))
+            atomic_write_bytes(path, buffer.getvalue())
         stack = np.load(path, mmap_mode="r")
         expected = (len(names), RENDER_SIZE, RENDER_SIZE, 4)
         if stack.shape != expected:

@@ -35,7 +35,7 @@ import numpy as np
 import torch
 import torch.nn.functional as F
 
-from volt3d.config import ConfigError, above, at_least, between, check_domains
+from volt3d.domains import ConfigError, above, at_least, between, check_domains
 
 IMAGENET_MEAN = (0.485, 0.456, 0.406)
 IMAGENET_STD = (0.229, 0.224, 0.225)
@@ -104,7 +104,7 @@ class PreprocessConfig:
             raise ConfigError("train_background", "[lo, hi] with lo <= hi", list(self.train_background))
 
 
-# The domain of every number of PreprocessConfig (``volt3d.config.check_domains``), checked when one is made.
+# The domain of every number of PreprocessConfig (``volt3d.domains.check_domains``), checked when one is made.
 PREPROCESS_DOMAINS = {
     "input_size": at_least(1), "crop_size": at_least(1), "train_background": between(0, 255),
     "test_background": between(0, 255), "brightness": between(0, 1), "contrast": between(0, 1),

@@ -2,6 +2,6 @@
 
 from volt3d.models import volt  # noqa: F401  (registers volt, evolt, volt_plus)
 from volt3d.models.baselines import attsets, pix2vox, r2n2  # noqa: F401  (register the baselines)
-from volt3d.models.registry import create_model, list_models, register_model
+from volt3d.models.registry import create_model, display_name, list_models, model_config, register_model
 
-__all__ = ["create_model", "list_models", "register_model"]
+__all__ = ["create_model", "display_name", "list_models", "model_config", "register_model"]

@@ -143,19 +143,22 @@ def volt_config(preset: str, overrides: dict, *, diview: bool, plus: bool) -> Vo
     return cfg
 
 
-@register_model("volt")
+@register_model("volt", display="VolT",
+                config=lambda preset: volt_config(preset, {}, diview=False, plus=False))
 def volt(preset: str = "small", **overrides) -> VolT:
     """VolT: VGG16 (paper) or small-CNN view embeddings, plain view attention."""
     return build_volt(volt_config(preset, overrides, diview=False, plus=False), name="volt")
 
 
-@register_model("evolt")
+@register_model("evolt", display="EVolT",
+                config=lambda preset: volt_config(preset, {}, diview=True, plus=False))
 def evolt(preset: str = "small", **overrides) -> VolT:
     """EVolT: VolT with MH-DEAtt/DiView in every view-encoder block."""
     return build_volt(volt_config(preset, overrides, diview=True, plus=False), name="evolt")
 
 
-@register_model("volt_plus")
+@register_model("volt_plus", display="VolT+",
+                config=lambda preset: volt_config(preset, {}, diview=False, plus=True))
 def volt_plus(preset: str = "small", **overrides) -> VolT:
     """VolT+: VolT on Pix2Vox-A's 2D-CNN + 3D-DCNN view embeddings."""
     return build_volt(volt_config(preset, overrides, diview=False, plus=True), name="volt_plus")

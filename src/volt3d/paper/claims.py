@@ -70,7 +70,8 @@ def summarize(plan: PaperPlan, runs: Sequence[RunSpec]) -> dict[str, Any]:
     real = Path(plan.real_root) if plan.real_root else None
     s["real_priors"] = (prior_baselines(plan.data, split_file=split, eval_root=real)
                         if s["priors"] and real is not None and (real / "ShapeNet.json").is_file() else {})
-    s["train_views"] = list(plan.train.get("n_views_range") or [plan.train.get("n_views", 8)] * 2)
+    tr = plan.recipe
+    s["train_views"] = list(tr["n_views_range"] or [tr["n_views"]] * 2)
     s["val_curves"] = {r.name: _val_curve(plan.run_dir(r.name) / "metrics.jsonl") for r in runs}
     return s
 
@@ -111,11 +112,15 @@ def _verdict(claim: str, verdict: str, text: str, numbers: dict) -> dict:
 def verdicts(summary: dict) -> list[dict]:
     """The verdict on each claim C1-C5 from the measured numbers: ``holds``, ``does not hold``, ``partly``,
     ``not shown (within noise)`` or ``not measured``, with the numbers and a sentence saying why."""
-    iou, fs, eps = summary.get("iou", {}), summary.get("fscore", {}), tolerance(summary)[0]
+    iou, eps = summary.get("iou", {}), tolerance(summary)[0]
     views = sorted(set.intersection(*(set(map(int, v)) for v in iou.values()))) if iou else []
-    hi = max(views) if views else None
-    out = []
+    return [_c1(summary, views, eps), _c2(summary), _c3(summary, views, eps), _c4(summary), _c5(summary, eps)]
 
+
+def _c1(summary: dict, views: list[int], eps: float) -> dict:
+    """C1 (:data:`CLAIMS`): EVolT beats VolT at the most views measured, in IoU and F-Score."""
+    iou, fs = summary.get("iou", {}), summary.get("fscore", {})
+    hi = max(views) if views else None
     if hi is not None and {"volt", "evolt"} <= set(iou):
         d, df = iou["evolt"][hi] - iou["volt"][hi], fs["evolt"][hi] - fs["volt"][hi]
         nums = {"views": hi, "iou_evolt": iou["evolt"][hi], "iou_volt": iou["volt"][hi], "d_iou": d,
@@ -134,13 +139,15 @@ def verdicts(summary: dict) -> list[dict]:
             why += (f" VolT scores at or below the category mean shape ({cat:.3f}, which is given the "
                     "category and ignores the images), so the margin compares encoders that have at most "
                     "learned the category.")
-        out.append(_verdict("C1", v, f"{hi}-view IoU EVolT {iou['evolt'][hi]:.3f} vs VolT "
-                                     f"{iou['volt'][hi]:.3f} (Δ {d:+.3f}, F Δ {df:+.3f}; noise ±{eps:.3f})."
-                                     f"{why}",
-                            nums))
-    else:
-        out.append(_verdict("C1", "not measured", "VolT or EVolT has no evaluation.", {}))
+        return _verdict("C1", v, f"{hi}-view IoU EVolT {iou['evolt'][hi]:.3f} vs VolT "
+                                 f"{iou['volt'][hi]:.3f} (Δ {d:+.3f}, F Δ {df:+.3f}; noise ±{eps:.3f})."
+                                 f"{why}",
+                        nums)
+    return _verdict("C1", "not measured", "VolT or EVolT has no evaluation.", {})
 
+
+def _c2(summary: dict) -> dict:
+    """C2 (:data:`CLAIMS`): EVolT's view divergence D stays above VolT's after the first layer."""
     dv = summary.get("divergence") or {}
     if {"volt", "evolt"} <= set(dv) and len(dv["volt"]) > 1:
         e, b = dv["evolt"][1:], dv["volt"][1:]
@@ -148,13 +155,17 @@ def verdicts(summary: dict) -> list[dict]:
         v = "holds" if all(above) else "does not hold" if not any(above) else "partly"
         why = "" if v == "holds" else (" Over a short run the attention may stay near uniform in both models "
                                        "(D near 0), so DiView has little to preserve.")
-        out.append(_verdict("C2", v, f"D above VolT's at {sum(above)} of {len(above)} layers after the first "
-                                     f"(EVolT {', '.join(f'{x:.3g}' for x in dv['evolt'])}; VolT "
-                                     f"{', '.join(f'{x:.3g}' for x in dv['volt'])}).{why}",
-                            {"evolt": dv["evolt"], "volt": dv["volt"], "above": above}))
-    else:
-        out.append(_verdict("C2", "not measured", "No divergence analysis of VolT and EVolT.", {}))
+        return _verdict("C2", v, f"D above VolT's at {sum(above)} of {len(above)} layers after the first "
+                                 f"(EVolT {', '.join(f'{x:.3g}' for x in dv['evolt'])}; VolT "
+                                 f"{', '.join(f'{x:.3g}' for x in dv['volt'])}).{why}",
+                        {"evolt": dv["evolt"], "volt": dv["volt"], "above": above})
+    return _verdict("C2", "not measured", "No divergence analysis of VolT and EVolT.", {})
 
+
+def _c3(summary: dict, views: list[int], eps: float) -> dict:
+    """C3 (:data:`CLAIMS`): the transformers gain more than Pix2Vox-A from 8 to the most views."""
+    iou = summary.get("iou", {})
+    hi = max(views) if views else None
     lo = 8 if 8 in views[:-1] else (min(views) if views else None)
     if lo is not None and lo < hi and {"volt", "evolt", "pix2vox_a"} <= set(iou):
         g = {m: iou[m][hi] - iou[m][lo] for m in iou}
@@ -166,24 +177,28 @@ def verdicts(summary: dict) -> list[dict]:
             f" Training used at most {hi_train} views; a model that has not learned to fuse many views gains "
             "little beyond them." if hi_train < hi else
             f" Training drew 1 to {hi_train} views, so the models saw as many views as they are tested on.")
-        out.append(_verdict("C3", v, f"IoU gain {lo}→{hi} views: " + ", ".join(
+        return _verdict("C3", v, f"IoU gain {lo}→{hi} views: " + ", ".join(
             f"{label(m)} {x:+.3f}" for m, x in g.items()) + f" (noise ±{eps:.3f}; paper: EVolT +0.040, "
-            f"Pix2Vox-A +0.004).{why}", {"from": lo, "to": hi, "gain": g, "noise": eps}))
-    else:
-        out.append(_verdict("C3", "not measured", "Needs VolT, EVolT and Pix2Vox-A at two view counts.", {}))
+            f"Pix2Vox-A +0.004).{why}", {"from": lo, "to": hi, "gain": g, "noise": eps})
+    return _verdict("C3", "not measured", "Needs VolT, EVolT and Pix2Vox-A at two view counts.", {})
 
+
+def _c4(summary: dict) -> dict:
+    """C4 (:data:`CLAIMS`): EVolT has 24-36 % of the parameters of Pix2Vox-A and Pix2Vox++/A."""
     p = summary.get("params", {})
     if {"evolt", "pix2vox_a", "pix2vox_pp_a"} <= set(p):
         r = {m: p["evolt"]["paper"] / p[m]["paper"] for m in ("pix2vox_a", "pix2vox_pp_a")}
         small = p["evolt"]["small"] / p["pix2vox_a"]["small"]
         v = "holds" if all(0.24 <= x <= 0.36 for x in r.values()) else "does not hold"
-        out.append(_verdict("C4", v, f"paper presets: EVolT / Pix2Vox-A = {r['pix2vox_a']:.1%}, EVolT / "
-                                     f"Pix2Vox++/A = {r['pix2vox_pp_a']:.1%} (paper: 25.4 %, 30.1 %). The "
-                                     f"small presets trained here are not sized by this rule ({small:.0%}).",
-                            {"ratio": r, "ratio_small": small}))
-    else:
-        out.append(_verdict("C4", "not measured", "Parameter counts missing.", {}))
+        return _verdict("C4", v, f"paper presets: EVolT / Pix2Vox-A = {r['pix2vox_a']:.1%}, EVolT / "
+                                 f"Pix2Vox++/A = {r['pix2vox_pp_a']:.1%} (paper: 25.4 %, 30.1 %). The "
+                                 f"small presets trained here are not sized by this rule ({small:.0%}).",
+                        {"ratio": r, "ratio_small": small})
+    return _verdict("C4", "not measured", "Parameter counts missing.", {})
 
+
+def _c5(summary: dict, eps: float) -> dict:
+    """C5 (:data:`CLAIMS`): VolT degrades with encoder depth and EVolT does not."""
     dep = summary.get("depth", {})
     if {"volt", "evolt"} <= set(dep) and min(len(dep["volt"]), len(dep["evolt"])) > 1:
         def drop(m):
@@ -194,13 +209,11 @@ def verdicts(summary: dict) -> list[dict]:
              else "partly")
         why = "" if v == "holds" else (" With a fixed step budget deeper encoders are also less trained; the "
                                        "paper's degradation concerns converged models.")
-        out.append(_verdict("C5", v, f"IoU by L: VolT {_fmt_curve(iv)}, EVolT {_fmt_curve(ie)}; drop from "
-                                     f"best to deepest VolT {dv_:.3f}, EVolT {de_:.3f} (noise ±{eps:.3f})."
-                                     f"{why}",
-                            {"volt": iv, "evolt": ie, "drop_volt": dv_, "drop_evolt": de_, "noise": eps}))
-    else:
-        out.append(_verdict("C5", "not measured", "The depth ablation has fewer than two depths.", {}))
-    return out
+        return _verdict("C5", v, f"IoU by L: VolT {_fmt_curve(iv)}, EVolT {_fmt_curve(ie)}; drop from "
+                                 f"best to deepest VolT {dv_:.3f}, EVolT {de_:.3f} (noise ±{eps:.3f})."
+                                 f"{why}",
+                        {"volt": iv, "evolt": ie, "drop_volt": dv_, "drop_evolt": de_, "noise": eps})
+    return _verdict("C5", "not measured", "The depth ablation has fewer than two depths.", {})
 
 
 def _fmt_curve(d: dict[int, float]) -> str:

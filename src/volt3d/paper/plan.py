@@ -1,9 +1,10 @@
-"""What the reproduction runs and how long it takes: the paper's models and numbers, the recipe every run
-shares (:data:`TRAIN`), the cost table, the plan of runs and its sizing for a budget."""
+"""What the reproduction runs and how long it takes: the paper's models and numbers, how every run departs
+from the training recipe (:data:`TRAIN`), the cost table, the plan of runs and its sizing for a budget."""
 
 from __future__ import annotations
 
 import dataclasses
+import json
 import time
 from collections.abc import Sequence
 from dataclasses import dataclass, field
@@ -24,17 +25,16 @@ DEPTHS = (2, 4, 6, 8)
 SUBSET = {"train": 1000, "val": 30, "test": 100}
 SMALL_ENC_LAYERS = 4  # L of the small VolT/EVolT preset (volt3d.models.volt.small): that run is reused
 
-# The recipe offered to every model alike; nothing is tuned for one of them. It is the one chosen on val
-# (docs/recipe.md: EVolT's best run of the sweep, LR 3e-4 with 50 warm-up steps, BCE + Dice, batch 16), the
-# recipe of the shipped model and of the data-scaling and sim-to-real tables. Training views are drawn from
-# 1 to 24 per step, so that the 8 -> 24-view question (C3) is asked of models that saw as many views. The
-# first run (results/paper-v1) used LR 1e-3 and 1-8 views. torch.compile is off: view counts that change
-# every step would recompile it.
-TRAIN = {"batch_size": 16, "lr": 3e-4, "weight_decay": 0.05, "warmup_steps": 50, "schedule": "cosine",
-         "min_lr_ratio": 0.01, "grad_clip": 1.0, "n_views_range": [1, 24], "val_views": 8, "bf16": True,
-         "loss": "bce+dice", "preprocess": {"horizontal_flip": False},
-         "channels_last": True, "compile": False, "num_workers": 2, "tensorboard": False, "log_every": 10,
-         "epochs": 10**6, "ckpt_every_steps": 100}
+# Every model is offered the same recipe, nothing tuned for one of them: the one chosen on val
+# (volt3d.recipe.TrainConfig's defaults, docs/recipe.md), also the recipe of the shipped model and of the
+# data-scaling and sim-to-real tables. How the plan's runs depart from it:
+TRAIN = {
+    "n_views_range": [1, 24],  # the 8 -> 24-view question (C3) is asked of models that saw as many views
+    "compile": False,  # view counts that change every step would recompile it
+    "epochs": 10**6,  # a cap that never binds: every run is budgeted by the plan's steps
+    "ckpt_every_steps": 100,  # a run stopped by its time cap, or killed, resumes at most 100 steps back
+    "tensorboard": False,  # the plan's records are metrics.jsonl and paper.json
+}
 
 # Cost table (docs/paper-results.md, "Sizing"), measured by `volt3d paper --measure-costs` on the 2-core
 # Xeon this was written on (2026-12-16, idle, load 0.6): single-thread CPU seconds of one training step of
@@ -161,6 +161,11 @@ class PaperPlan:
     progress: bool = True
 
     @property
+    def recipe(self) -> dict[str, Any]:
+        """The training config every run shares, resolved (:func:`train_recipe` of :attr:`train`)."""
+        return train_recipe(self.train)
+
+    @property
     def data(self) -> Path:
         return Path(self.data_root) if self.data_root else Path(self.out) / "data"
 
@@ -240,6 +245,15 @@ def steps_for_budget(plan: PaperPlan) -> int:
     return max(50, int((plan.budget_minutes * 60 - fixed) / per_step) // 50 * 50)
 
 
+def train_recipe(train: dict[str, Any]) -> dict[str, Any]:
+    """The recipe (``volt3d.recipe``, small preset) with ``train`` applied, resolved, as JSON values (lists,
+    not tuples): what the runs share, what the summary records and the document states."""
+    from volt3d.config import to_dict
+    from volt3d.recipe import load_train_config
+
+    return json.loads(json.dumps(to_dict(load_train_config(None, None, {**train, "preset": "small"}))))
+
+
 def paper_plan(budget_minutes: float = 360.0, per_category: int = 2858, steps: int | None = None,
                **fields) -> PaperPlan:
     """The reproduction sized for ``budget_minutes`` on two cores (steps from :func:`steps_for_budget`
@@ -264,10 +278,11 @@ def measure_costs(models: Sequence[str] = PAPER_MODELS, views: tuple[int, int] =
                   repeats: int = 3, bf16: bool | None = None) -> dict[str, dict[str, float]]:
     """Measure the cost table: per model, CPU seconds (``time.process_time``, so other jobs' load does not
     count; the caller chooses the thread count, ``volt3d paper --measure-costs`` uses one) of a training
-    step of batch ``TRAIN["batch_size"]`` at ``views``, interpolated to the mean training view count, plus
-    decoding (``LOAD_CPU_S`` a view); and of fp32 inference per view (batch 4 × 24 views). The step runs
-    under bf16 autocast where ``bf16`` (default: where :func:`volt3d.fast.bf16_supported`, as training
-    does), else in fp32: emulated bf16 is many times slower than the fp32 the engine falls back to.
+    step of the runs' batch (:func:`train_recipe` of :data:`TRAIN`) at ``views``, interpolated to their
+    mean training view count, plus decoding (``LOAD_CPU_S`` a view); and of fp32 inference per view (batch
+    4 × 24 views). The step runs under bf16 autocast where ``bf16`` (default: where
+    :func:`volt3d.fast.bf16_supported`, as training does), else in fp32: emulated bf16 is many times
+    slower than the fp32 the engine falls back to.
     Synthetic inputs; the median of ``repeats`` after one warm-up."""
     if bf16 is None:
         from volt3d.fast import bf16_supported
@@ -277,10 +292,15 @@ def measure_costs(models: Sequence[str] = PAPER_MODELS, views: tuple[int, int] =
 
 
 def _model_costs(name: str, views: tuple[int, int], repeats: int, bf16: bool) -> dict[str, float]:
+    """The training step is :class:`volt3d.step.TrainingStep`, the one the runs take (augmentation, loss,
+    clipping, weight-decay groups, fused AdamW), on :func:`volt3d.step.synthetic_batch` batches."""
     import torch
-    import torch.nn.functional as F
 
+    from volt3d.distributed import DistInfo
+    from volt3d.fast import to_channels_last
     from volt3d.models import create_model
+    from volt3d.recipe import load_train_config, preprocess_config
+    from volt3d.step import TrainingStep, synthetic_batch
 
     def cpu(fn, *args) -> float:
         fn(*args)
@@ -292,32 +312,17 @@ def _model_costs(name: str, views: tuple[int, int], repeats: int, bf16: bool) ->
         return float(np.median(times))
 
     torch.manual_seed(0)
-    b, mean_m = TRAIN["batch_size"], sum(TRAIN["n_views_range"]) / 2
-    from volt3d.engine import channels_last_2d
-    from volt3d.fast import channels_last_views
-
-    cl = TRAIN["channels_last"]
+    cfg = load_train_config(None, None, {**TRAIN, "preset": "small", "model": name, "bf16": bf16})
+    b, mean_m = cfg.batch_size, sum(cfg.n_views_range) / 2
     model = create_model(name, "small").train()
-    if cl:
-        channels_last_2d(model)
-    opt = torch.optim.AdamW(model.parameters(), lr=1e-4, fused=True)
-    y = (torch.rand(b, 32, 32, 32) < 0.05).float()
-    side = model.input_size
-
-    def step(x):
-        with torch.autocast("cpu", dtype=torch.bfloat16, enabled=bf16):
-            loss = F.binary_cross_entropy_with_logits(model(x).float(), y)
-        opt.zero_grad(set_to_none=True)
-        loss.backward()
-        opt.step()
-
-    def images(m: int) -> torch.Tensor:
-        x = torch.randn(b, m, 3, side, side)
-        return channels_last_views(x) if cl else x
-
-    c = [cpu(step, images(m)) for m in views]
+    if cfg.channels_last:
+        to_channels_last(model, three_d=False)
+    step = TrainingStep.build(model, cfg, DistInfo(), input_size=model.input_size)
+    pre = preprocess_config(cfg, model.input_size)
+    c = [cpu(step, [synthetic_batch(b, m, pre.crop_size, preprocess=pre)], cfg.lr) for m in views]
     train = c[0] + (c[1] - c[0]) * (mean_m - views[0]) / (views[1] - views[0]) + LOAD_CPU_S * b * mean_m
     model.eval()
+    side = model.input_size
     with torch.inference_mode():
         infer = cpu(model, torch.randn(4, 24, 3, side, side)) / 96
     return {"train_cpu_s": train, "infer_cpu_s": infer}

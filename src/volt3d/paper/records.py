@@ -4,18 +4,17 @@ that they are committed with them.
 A plan resumed on a fresh machine has no run directories (they hold checkpoints and are not committed).
 :func:`restore` copies each run's recorded files back into its run directory, so the runs finished in an
 earlier session are skipped and still enter the tables; only the figures that need a model
-(``volt3d.paper.results.figures``) are limited to the runs whose checkpoints are on this machine.
+(``volt3d.paper.figures.figures``) are limited to the runs whose checkpoints are on this machine.
 The work log (``paper-state.json``: minutes and load per stage) is recorded and restored the same way.
 """
 
 from __future__ import annotations
 
 import json
-import shutil
 from collections.abc import Iterable
 from pathlib import Path
 
-from volt3d.checkpoint import atomic_write_json
+from volt3d.fileio import atomic_write_bytes, atomic_write_json
 from volt3d.paper.plan import PaperPlan, RunSpec
 
 #: What a run directory holds besides its checkpoints: the training marker, the metrics log, the test
@@ -32,12 +31,10 @@ def record_dir(plan: PaperPlan, name: str) -> Path:
 
 def _copy_if_changed(src: Path, dst: Path) -> bool:
     """Copy ``src`` over ``dst`` (atomically) unless ``dst`` holds the same bytes; True if it copied."""
-    if dst.is_file() and dst.read_bytes() == src.read_bytes():
+    data = src.read_bytes()
+    if dst.is_file() and dst.read_bytes() == data:
         return False
-    dst.parent.mkdir(parents=True, exist_ok=True)
-    tmp = dst.with_name(dst.name + ".tmp")
-    shutil.copyfile(src, tmp)
-    tmp.replace(dst)
+    atomic_write_bytes(dst, data)
     return True
 
 

@@ -14,17 +14,22 @@ from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
 
-from volt3d.checkpoint import atomic_write_json
+from volt3d.fileio import atomic_write_json
 from volt3d.paper import records
 from volt3d.paper.claims import _read, changes, ranking, summarize, tolerance, verdicts
+from volt3d.paper.document import compare_previous, document
+from volt3d.paper.environment import environment
+from volt3d.paper.figures import figures
 from volt3d.paper.plan import PaperPlan, RunSpec, estimate, plan_runs, plan_sizes
-from volt3d.paper.results import _md, compare_previous, document, environment, figures, tables
+from volt3d.paper.tables import markdown_table, tables
 
 
 def dataset_checksum(root: str | Path) -> str:
-    """sha256 over the sorted relative paths and the bytes of every (non-hidden) file under ``root``."""
+    """sha256 over the sorted relative paths and the bytes of every file under ``root`` outside hidden files
+    and folders (a ``.volt3d-store``, an editor's swap file)."""
     root, h = Path(root), hashlib.sha256()
-    for p in sorted(q for q in root.rglob("*") if q.is_file() and not q.name.startswith(".")):
+    hidden = lambda q: any(part.startswith(".") for part in q.relative_to(root).parts)  # noqa: E731
+    for p in sorted(q for q in root.rglob("*") if q.is_file() and not hidden(q)):
         h.update(p.relative_to(root).as_posix().encode() + b"\0" + p.read_bytes())
     return h.hexdigest()
 
@@ -60,10 +65,10 @@ def prepare_data(plan: PaperPlan) -> dict[str, Any]:
 
 def run_config(plan: PaperPlan, run: RunSpec, cap_minutes: float | None = None):
     """The TrainConfig of one run: the shared recipe, the run's model, overrides and seed."""
-    from volt3d.config import load_train_config
+    from volt3d.recipe import load_train_config
 
     n_train = plan_sizes(plan)["train"]
-    epochs = math.ceil(plan.steps / max(1, n_train // plan.train["batch_size"]))
+    epochs = math.ceil(plan.steps / max(1, n_train // plan.recipe["batch_size"]))
     return load_train_config(None, None, {
         **plan.train, "model": run.model, "preset": "small", "model_overrides": dict(run.overrides),
         "data_root": str(plan.data), "split_file": str(plan.split_file),
@@ -117,7 +122,7 @@ def evaluate_run(plan: PaperPlan, run: RunSpec, root: str | Path | None = None,
         return evaluate(d / "checkpoints" / "best", root or plan.data, None if real else plan.split_file,
                         out=d / sub,
                         views=sorted({1, 8, max(plan.views)} & set(plan.views)) if real else run.views,
-                        batch_size=plan.eval_batch, num_workers=0 if real else plan.train["num_workers"],
+                        batch_size=plan.eval_batch, num_workers=0 if real else plan.recipe["num_workers"],
                         fscore_workers=1 if real else plan.fscore_workers,
                         progress=plan.progress and not real)
 
@@ -259,11 +264,13 @@ def write_results(plan: PaperPlan, runs: Sequence[RunSpec], data: dict, *, comma
             f"accepted as the same data (--accept-data): their numbers were measured on those bytes (the "
             "same generator on another kind of CPU writes other last bits: docs/generator.md)")
     s["plan"] = {k: v for k, v in dataclasses.asdict(plan).items() if k != "progress"}
+    s["plan"]["train"] = plan.recipe  # resolved, so that the record does not depend on the recipe's defaults
     s["ranking"] = ranking(s)
     s["changes"] = changes(s, _read(Path(plan.previous) / "paper.json") if plan.previous else None)
     t = tables(plan, s, evals)
-    claims_md = _md(["claim", "statement", "verdict", "numbers"],
-                    [[c["claim"], c["statement"], f"**{c['verdict']}**", c["text"]] for c in s["claims"]])
+    claims_md = markdown_table(["claim", "statement", "verdict", "numbers"],
+                               [[c["claim"], c["statement"], f"**{c['verdict']}**", c["text"]]
+                                for c in s["claims"]])
     (res / "claims.md").write_text(claims_md + "\n")
     (res / "tables.md").write_text("\n\n".join(f"## {k}\n\n{v}" for k, v in t.items()) + "\n")
     atomic_write_json(res / "paper.json", s)

@@ -42,6 +42,7 @@ from PIL import Image
 
 from volt3d.data.binvox import write_binvox
 from volt3d.data.camera import camera_from_metadata
+from volt3d.fileio import atomic_write_json
 
 from .shapes import FAMILIES, VERSIONS, build_shape, resolve_category
 from .voxelize import voxelize
@@ -98,7 +99,7 @@ def _claim(root: Path, config: GeneratorConfig) -> None:
         )
     if not config.is_v1 and found is None:
         meta = {"generator": "volt3d.data.procedural", **dataclasses.asdict(config)}
-        (root / GENERATOR_FILE).write_text(json.dumps(meta, indent=2) + "\n")
+        atomic_write_json(root / GENERATOR_FILE, meta)
 
 
 def object_seeds(seed: int, taxonomy_id: str, index: int) -> tuple[np.random.Generator, np.random.Generator]:
@@ -326,9 +327,7 @@ def _write_all(out: Path, todo: list[tuple[str, str, int, int, GeneratorConfig]]
 
 
 def _write_split(out: Path, split: list[dict]) -> None:
-    tmp_split = out / ".ShapeNet.json.tmp"
-    tmp_split.write_text(json.dumps(split, indent=2) + "\n")
-    os.replace(tmp_split, out / "ShapeNet.json")
+    atomic_write_json(out / "ShapeNet.json", split)
 
 
 def generate_dataset(

@@ -21,6 +21,7 @@ from functools import cached_property
 
 import numpy as np
 
+from . import shapes_aeroplane as aeroplane
 from . import shapes_aeroplane_v2 as aeroplane_v2
 from . import shapes_furniture as furniture
 from . import shapes_furniture_v2 as furniture_v2
@@ -36,7 +37,7 @@ from .primitives import Part
 
 # taxonomy id -> (taxonomy name, builder); order of ShapeNet.json.
 FAMILIES = {
-    "02691156": ("aeroplane", vehicles.aeroplane),
+    "02691156": ("aeroplane", aeroplane.aeroplane),
     "02828884": ("bench", furniture.bench),
     "02933112": ("cabinet", furniture.cabinet),
     "02958343": ("car", vehicles.car),

@@ -1,6 +1,6 @@
 """Aeroplane grammar v2, widened toward ShapeNet's variety.
 
-Same frame as ``shapes_vehicles`` (+Y up, +X the nose, Z the span; a fuselage of unit length). Keeps
+Same frame as ``shapes_aeroplane`` (+Y up, +X the nose, Z the span; a fuselage of unit length). Keeps
 v1's kinds (the v1 builder, with some probability) and adds wide-bodies with four engines and
 winglets, business jets with rear engines and a T-tail, high-wing turboprops, deltas with canards,
 cargo lifters with an upswept tail, high-wing light aircraft with struts and fixed gear, biplanes
@@ -11,11 +11,11 @@ from __future__ import annotations
 
 import numpy as np
 
-from . import shapes_vehicles as v1
+from . import shapes_aeroplane as v1
 from .materials import Palette, grey
 from .primitives import Ellipsoid, Frustum, beam, box, cylinder, mirror_z
+from .shapes_aeroplane import _wing
 from .shapes_furniture import choose
-from .shapes_vehicles import _wing
 
 
 def _fuselage(rng, r: float, color, nose: float, tail_up: float, fat: float = 1.0):

@@ -97,7 +97,7 @@ def attsets_preset(preset: str) -> AttSetsConfig:
     raise ValueError(f"unknown preset {preset!r} for attsets; expected 'paper' or 'small'")
 
 
-@register_model("attsets")
+@register_model("attsets", config=attsets_preset, display="AttSets")
 def build_attsets(preset: str = "small", **overrides) -> AttSets:
     """Build ``attsets`` with ``preset`` and config overrides (see AttSetsConfig)."""
     return AttSets(apply_overrides(attsets_preset(preset), overrides))

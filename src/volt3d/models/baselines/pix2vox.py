@@ -328,15 +328,16 @@ def pix2vox_preset(variant: str, preset: str) -> Pix2VoxConfig:
     return cfg
 
 
-def _builder(variant: str):
+def _register(variant: str, display: str):
     def build(preset: str = "small", **overrides) -> Pix2Vox:
         return Pix2Vox(apply_overrides(pix2vox_preset(variant, preset), overrides), name=f"pix2vox_{variant}")
 
     build.__doc__ = f"Build ``pix2vox_{variant}`` with ``preset`` and config overrides (see Pix2VoxConfig)."
-    return build
+    return register_model(f"pix2vox_{variant}", display=display,
+                          config=lambda preset: pix2vox_preset(variant, preset))(build)
 
 
-build_pix2vox_f = register_model("pix2vox_f")(_builder("f"))
-build_pix2vox_a = register_model("pix2vox_a")(_builder("a"))
-build_pix2vox_pp_f = register_model("pix2vox_pp_f")(_builder("pp_f"))
-build_pix2vox_pp_a = register_model("pix2vox_pp_a")(_builder("pp_a"))
+build_pix2vox_f = _register("f", "Pix2Vox-F")
+build_pix2vox_a = _register("a", "Pix2Vox-A")
+build_pix2vox_pp_f = _register("pp_f", "Pix2Vox++/F")
+build_pix2vox_pp_a = _register("pp_a", "Pix2Vox++/A")

@@ -212,7 +212,7 @@ def r2n2_preset(preset: str) -> R2N2Config:
     raise ValueError(f"unknown preset {preset!r} for r2n2; expected 'paper' or 'small'")
 
 
-@register_model("r2n2")
+@register_model("r2n2", config=r2n2_preset, display="3D-R2N2")
 def build_r2n2(preset: str = "small", **overrides) -> R2N2:
     """Build ``r2n2`` with ``preset`` and config overrides (see R2N2Config)."""
     return R2N2(apply_overrides(r2n2_preset(preset), overrides))

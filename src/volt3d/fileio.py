@@ -1,0 +1,77 @@
+"""Atomic file writes: a reader of ``path`` sees the old file or the new one, never part of one.
+
+Each write puts its bytes in ``.NAME.<pid>.tmp`` beside ``NAME`` (:func:`temporary_path`), fsyncs it,
+renames it over ``NAME`` and fsyncs the directory, so the new file also survives a power cut once the
+call returns. A process killed in the middle leaves only the temporary, which
+:func:`volt3d.rundir.remove_stale_temporaries` deletes. One process writes one path at a time (the run
+lock, :class:`volt3d.rundir.RunLock`, keeps a second training process out of a run directory).
+"""
+
+from __future__ import annotations
+
+import json
+import os
+from pathlib import Path
+from typing import Any
+
+
+def temporary_path(path: Path) -> Path:
+    """Where the bytes of ``path`` go before the rename: ``.NAME.<pid>.tmp`` in the same directory."""
+    return path.with_name(f".{path.name}.{os.getpid()}.tmp")
+
+
+def fsync_dir(path: str | Path) -> None:
+    """Make the renames in directory ``path`` durable; a file system that cannot fsync a directory is
+    left as it is."""
+    try:
+        fd = os.open(path, os.O_RDONLY)
+    except OSError:
+        return
+    try:
+        os.fsync(fd)
+    except OSError:
+        pass
+    finally:
+        os.close(fd)
+
+
+def atomic_write_bytes(path: str | Path, data: bytes) -> Path:
+    """Write ``data`` to ``path`` (its folder made if missing) through :func:`temporary_path`: fsync,
+    rename, fsync of the folder. An OSError (disk full, read-only) names ``path`` and leaves neither a
+    partial file nor the temporary behind."""
+    path = Path(path)
+    tmp = temporary_path(path)
+    try:
+        path.parent.mkdir(parents=True, exist_ok=True)
+        with open(tmp, "wb") as f:
+            f.write(data)
+            f.flush()
+            os.fsync(f.fileno())
+        os.replace(tmp, path)
+    except BaseException as e:
+        tmp.unlink(missing_ok=True)
+        if isinstance(e, OSError):
+            raise OSError(e.errno, f"cannot write {path}: {e.strerror or e}", str(path)) from e
+        raise
+    fsync_dir(path.parent)
+    return path
+
+
+def atomic_write_text(path: str | Path, text: str) -> Path:
+    """:func:`atomic_write_bytes` of ``text`` in UTF-8."""
+    return atomic_write_bytes(path, text.encode())
+
+
+def json_bytes(obj: Any, *, indent: int = 2) -> bytes:
+    """``obj`` as the JSON that :func:`atomic_write_json` writes: indented, keys in their order, a final
+    newline."""
+    return (json.dumps(obj, indent=indent) + "\n").encode()
+
+
+def atomic_write_json(path: str | Path, obj: Any, *, indent: int = 2) -> Path:
+    """:func:`atomic_write_bytes` of :func:`json_bytes`."""
+    return atomic_write_bytes(path, json_bytes(obj, indent=indent))
+
+
+__all__ = ["atomic_write_bytes", "atomic_write_json", "atomic_write_text", "fsync_dir", "json_bytes",
+           "temporary_path"]
