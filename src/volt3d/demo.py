@@ -94,9 +94,9 @@ def _compare_with_shipped(out: Path, best: Path, per_category: int, views, worke
     """Score the demo's model and the shipped ``evolt-small`` on the same objects, unseen by both: the first
     ``unseen`` objects of each category of the shipped model's test split whose index is at least
     ``per_category`` (the demo's objects are indices 0 .. per_category - 1 of the same generator, so with
-    the same seed most of them are in the shipped model's training split). Each model keeps its own val
-    threshold. Returns the two run-like directories (``eval/results.json``, ``command.txt``) for the report;
-    none without a shipped model."""
+    the same seed most of them are in the shipped model's training split), at the fewest and the most of
+    ``views``. Each model keeps its own val threshold. Returns the two run-like directories
+    (``eval/results.json``, ``command.txt``) for the report; none without a shipped model."""
     import warnings
 
     from volt3d.checkpoint import resolve, shipped_data
@@ -115,6 +115,7 @@ def _compare_with_shipped(out: Path, best: Path, per_category: int, views, worke
     if not (data / "ShapeNet.json").is_file():
         generate_objects(data, {t: [i for i in split_indices(n, seed, t, "test") if i >= per_category]
                                 [:unseen] for t in FAMILIES}, seed, generator)
+    views = sorted({min(views), max(views)})  # 1 and 24: the figures quoted; all ten took 3.2 of 12.9 min
     for name, ckpt in dirs.items():
         d = out / "compare" / name
         if not (d / "eval" / "results.json").is_file():
