@@ -4,8 +4,10 @@
     .venv/bin/python benchmarks/bench_train.py --models evolt --modes plain fast compile
     .venv/bin/python benchmarks/bench_train.py --models evolt --load-policies   # idle vs loaded
 
-One optimiser step = forward, BCE, backward, AdamW, on batch 16 × 8 views at the model's input size
-(random images, random 5 %-occupied targets: speed does not depend on the values). Paths:
+One optimiser step = ``volt3d.step.TrainingStep``, the step ``volt3d train`` takes (the batch augmentation,
+forward, the recipe's loss, backward, clipping, the fused AdamW), on batch 16 × 8 views of
+``step.synthetic_batch`` (random uint8 views, a box as target: speed does not depend on the values). The
+tables below this docstring's date were made with a hand-written step (BCE, no clipping). Paths:
 
 - ``plain``: fp32, contiguous memory, the per-parameter AdamW loop: ``volt3d train`` before it
   made the fast path its default (``bf16=false channels_last=false``).
@@ -37,12 +39,13 @@ import time
 from pathlib import Path
 
 import torch
-import torch.nn.functional as F
 from torch.utils.flop_counter import FlopCounterMode
 
-from volt3d.engine import channels_last_2d
-from volt3d.fast import channels_last_views
+from volt3d.distributed import DistInfo
+from volt3d.fast import bf16_supported, to_channels_last
 from volt3d.models import create_model, list_models
+from volt3d.recipe import TrainConfig, preprocess_config
+from volt3d.step import TrainingStep, synthetic_batch
 from volt3d.threads import ThreadGovernor
 
 BATCH, VIEWS = 16, 8
@@ -63,27 +66,24 @@ COMPETITOR = ("import numpy as np\n"
 
 
 def worker(name: str, mode: str, steps: int) -> dict:
+    """One model's training step, timed: ``volt3d.step.TrainingStep``, the step ``volt3d train`` takes
+    (the batch augmentation on uint8 views, forward, the recipe's loss, backward, clipping, AdamW), on
+    ``step.synthetic_batch``. *plain*: fp32, contiguous; *fast*: bf16 autocast where native, channels-last;
+    *compile*: fast + ``torch.compile``."""
     torch.manual_seed(0)
     fast = mode in ("fast", "compile")
     model = create_model(name, "small").train()
+    cfg = TrainConfig(model=name, bf16=fast and bf16_supported(), channels_last=fast, n_views_range=None)
     if fast:
-        channels_last_2d(model)
-    S = model.input_size
-    params = [p for p in model.parameters() if p.requires_grad]
-    opt = torch.optim.AdamW(params, lr=1e-4, fused=True if fast else None)
-    x = torch.randn(BATCH, VIEWS, 3, S, S)
-    if fast:
-        x = channels_last_views(x)
-    target = (torch.rand(BATCH, 32, 32, 32) < 0.05).float()
-    net = torch.compile(model) if mode == "compile" else model
+        to_channels_last(model, three_d=False)
+    train_step = TrainingStep.build(model, cfg, DistInfo(), input_size=model.input_size)
+    if mode == "compile":
+        train_step.net = torch.compile(model)
+    pre = preprocess_config(cfg, model.input_size)
+    batch = synthetic_batch(BATCH, VIEWS, pre.crop_size, preprocess=pre)
 
     def step() -> None:
-        with torch.autocast("cpu", dtype=torch.bfloat16, enabled=fast):
-            logits = net(x)
-        loss = F.binary_cross_entropy_with_logits(logits.float(), target)
-        opt.zero_grad(set_to_none=True)
-        loss.backward()
-        opt.step()
+        train_step([batch], cfg.lr)
 
     t0 = time.perf_counter()
     for _ in range(3):  # warm-up: oneDNN primitives, the allocator, and the compilation for ``compile``
@@ -100,7 +100,7 @@ def worker(name: str, mode: str, steps: int) -> dict:
             governor.update()
     cpu_per_object = (time.process_time() - cpu0) / (steps * BATCH)
     times.sort()
-    out = {"model": name, "mode": mode, "input_size": S, "batch": BATCH, "views": VIEWS,
+    out = {"model": name, "mode": mode, "input_size": model.input_size, "batch": BATCH, "views": VIEWS,
            "seconds_per_step": times[0], "median_seconds_per_step": times[len(times) // 2],
            "objects_per_s": BATCH / times[0], "median_objects_per_s": BATCH / times[len(times) // 2],
            "warmup_seconds": warmup, "threads": torch.get_num_threads(),
@@ -108,17 +108,10 @@ def worker(name: str, mode: str, steps: int) -> dict:
            "omp_env": {k: v for k, v in os.environ.items() if k.startswith(("OMP_", "GOMP_"))},
            "peak_rss_gib": resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 2 ** 20}
     if mode == "plain":
-        out["flops_per_step"] = step_flops(model, x, target)
+        with FlopCounterMode(display=False) as counter:  # one fp32 forward + backward of the same step
+            train_step([batch], cfg.lr)
+        out["flops_per_step"] = counter.get_total_flops()
     return out
-
-
-def step_flops(model: torch.nn.Module, x: torch.Tensor, target: torch.Tensor) -> int:
-    """FLOPs of one fp32 forward + backward (FlopCounterMode counts matmuls and convolutions)."""
-    with FlopCounterMode(display=False) as counter:
-        loss = F.binary_cross_entropy_with_logits(model(x), target)
-        loss.backward()
-    model.zero_grad(set_to_none=True)
-    return counter.get_total_flops()
 
 
 def matmul_peak(n: int = 2048) -> float:

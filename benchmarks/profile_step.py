@@ -5,7 +5,7 @@ EVolT inference (24 views, batch 1), by kind of operator.
     PYTHONPATH=<checkout of an older commit>/src .venv/bin/python benchmarks/profile_step.py \\
         --infer autocast --optimizer foreach --out benchmarks/profile_before
 
-Only volt3d APIs that older commits have too are used (``create_model``, ``engine.channels_last_2d``;
+Only volt3d APIs that older commits have too are used (``create_model``, ``fast.to_channels_last``;
 ``volt3d.fast`` only for ``--infer fast``), so the same script profiles the code before and after a
 change. Self CPU time of every operator over ``--steps`` profiled steps is summed into the categories of
 :data:`CATEGORIES` (first match wins) and reported as a share of the total and as ms per step.
@@ -24,7 +24,7 @@ import torch
 import torch.nn.functional as F
 from torch.profiler import ProfilerActivity, profile
 
-from volt3d.engine import channels_last_2d
+from volt3d.fast import to_channels_last
 from volt3d.models import create_model
 
 CATEGORIES: tuple[tuple[str, tuple[str, ...]], ...] = (
@@ -83,7 +83,7 @@ def profiled(fn, *, warmup: int, steps: int) -> tuple[dict, float]:
 
 def train_step_fn(optimizer: str):
     torch.manual_seed(0)
-    model = channels_last_2d(create_model("evolt", "small").train())
+    model = to_channels_last(create_model("evolt", "small").train(), three_d=False)
     params = [p for p in model.parameters() if p.requires_grad]
     opt = torch.optim.AdamW(params, lr=1e-4, fused=True if optimizer == "fused" else None)
     S = model.input_size
