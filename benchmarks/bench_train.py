@@ -7,10 +7,10 @@
 One optimiser step = ``volt3d.step.TrainingStep``, the step ``volt3d train`` takes (the batch augmentation,
 forward, the recipe's loss, backward, clipping, the fused AdamW), on batch 16 × 8 views of
 ``step.synthetic_batch`` (random uint8 views, a box as target: speed does not depend on the values). The
-tables below this docstring's date were made with a hand-written step (BCE, no clipping). Paths:
+committed ``train.json``/``train.md`` (2026-12-15) were made with a hand-written step (BCE, no clipping,
+a per-parameter AdamW for ``plain``). Paths:
 
-- ``plain``: fp32, contiguous memory, the per-parameter AdamW loop: ``volt3d train`` before it
-  made the fast path its default (``bf16=false channels_last=false``).
+- ``plain``: fp32, contiguous memory (``bf16=false channels_last=false``).
 - ``fast``: the default now: bf16 autocast, channels-last images and 2-D kernels, fused AdamW.
 - ``compile``: ``fast`` with ``torch.compile`` of the model (``compile=true``); the seconds of the
   first three steps are reported as the compile cost.
