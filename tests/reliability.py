@@ -168,3 +168,19 @@ def flip_bit(path: Path, mask: int, at: int | None = None) -> None:
 def files(directory: Path) -> dict[str, bytes]:
     return {str(p.relative_to(directory)): p.read_bytes()
             for p in sorted(directory.rglob("*")) if p.is_file()}
+
+
+def full_disk_for(monkeypatch, name: str) -> None:
+    """Make the atomic write of every file called ``name`` hit a full disk: its temporary (where
+    ``volt3d.fileio`` puts the bytes first) becomes a link to /dev/full, which answers ENOSPC."""
+    from volt3d import fileio
+
+    temporary_path = fileio.temporary_path
+
+    def full(path):
+        tmp = temporary_path(path)
+        if path.name == name:
+            tmp.symlink_to("/dev/full")
+        return tmp
+
+    monkeypatch.setattr(fileio, "temporary_path", full)

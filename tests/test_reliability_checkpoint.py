@@ -11,11 +11,10 @@ import shutil
 import pytest
 import torch
 from reliability import TINY_MODEL as TINY
-from reliability import flip_bit
+from reliability import flip_bit, full_disk_for
 
 import volt3d
 from volt3d import checkpoint as ck
-from volt3d import fileio
 from volt3d.models import create_model
 
 
@@ -137,15 +136,7 @@ def test_non_finite_weights_are_refused(model, tmp_path, fault):
 def test_a_full_disk_keeps_the_previous_checkpoint(saved, model, monkeypatch, fault):
     case = fault("API", "`save_checkpoint` while the disk is full (ENOSPC from /dev/full)")
     before = {p.name: p.read_bytes() for p in saved.iterdir()}
-    temporary_path = fileio.temporary_path
-
-    def full(path):
-        tmp = temporary_path(path)
-        if path.name == "training_state.json":
-            tmp.symlink_to("/dev/full")  # where the atomic write puts its bytes first
-        return tmp
-
-    monkeypatch.setattr(fileio, "temporary_path", full)
+    full_disk_for(monkeypatch, "training_state.json")
     with pytest.raises(OSError) as e:
         ck.save_checkpoint(saved, model, {"step": 6}, optimizer=torch.optim.AdamW(model.parameters()),
                            train_state={"step": 6})

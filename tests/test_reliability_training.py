@@ -23,7 +23,7 @@ from volt3d.recipe import load_train_config
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "benchmarks"))
 from bench_kill_resume import kill_resume  # noqa: E402
-from reliability import cli, files, flip_bit, one_error_line  # noqa: E402
+from reliability import cli, files, flip_bit, full_disk_for, one_error_line  # noqa: E402
 from test_engine import TINY, config, toy_root, weights  # noqa: E402
 
 pytestmark = pytest.mark.usefixtures("one_thread")
@@ -364,18 +364,8 @@ def test_ctrl_c_saves_a_checkpoint_and_exits_130(data, tiny_yaml, tmp_path, faul
 def test_a_full_disk_during_a_checkpoint_write_names_it_and_keeps_the_old_one(
         run, capsys, monkeypatch, fault):
     case = fault("training", "the disk fills up while checkpoints/last is written (ENOSPC, /dev/full)")
-    from volt3d import fileio
-
-    temporary_path = fileio.temporary_path
-
-    def full_disk(path):
-        tmp = temporary_path(path)
-        if path.name == "model.safetensors":
-            tmp.symlink_to("/dev/full")  # where the atomic write puts its bytes first
-        return tmp
-
     before = files(run / "checkpoints")
-    monkeypatch.setattr(fileio, "temporary_path", full_disk)
+    full_disk_for(monkeypatch, "model.safetensors")
     code, err = cli(capsys, "train", "--resume", "--out", run, "--max-steps", 3)
     line = case.saw(one_error_line(err))
     last = run / "checkpoints"

@@ -152,21 +152,19 @@ class StoreBatches(torch.utils.data.Dataset):
         d = augment.draw(self.cfg, self.train, self.store.size, g)
         if d.flip:
             views = views[..., ::-1]
-        return views, (d, self.store.means(j, ids)), self.store.voxels(j)
+        return views, d, self.store.means(j, ids), self.store.voxels(j)
 
     def __getitem__(self, keys: list[tuple[int, int, int]]) -> dict:
         n = len(self.store)
-        rows = [_first_readable(n, i, lambda j, m=m, e=e: self._read(j, m, e)) for i, m, e in keys]
-        out = np.empty((len(rows), *rows[0][1][0].shape), np.uint8)
-        for b, (_, (views, _, _), _) in enumerate(rows):
-            out[b] = views
-        items = [self.store.items[j] for j, _, _ in rows]
-        draws, means = zip(*(r[1][1] for r in rows), strict=True)
-        params = augment.collate(self.cfg, list(draws), np.stack(means))
-        return {"views": torch.from_numpy(out), "params": params,
-                "voxels": torch.from_numpy(np.stack([r[1][2] for r in rows])),
+        found = [_first_readable(n, i, lambda j, m=m, e=e: self._read(j, m, e)) for i, m, e in keys]
+        indices, reads, skipped = zip(*found, strict=True)
+        views, draws, means, voxels = zip(*reads, strict=True)
+        items = [self.store.items[j] for j in indices]
+        return {"views": torch.from_numpy(np.stack(views)),
+                "params": augment.collate(self.cfg, list(draws), np.stack(means)),
+                "voxels": torch.from_numpy(np.stack(voxels)),
                 "taxonomy_id": [t for t, _ in items], "model_id": [m for _, m in items],
-                "skipped": ["\n".join(r[2]) for r in rows]}
+                "skipped": ["\n".join(lines) for lines in skipped]}
 
 
 class KeyedSamples(torch.utils.data.Dataset):
