@@ -157,6 +157,7 @@ def main() -> int:
             bf16=True,
             progress=False,
             fscore_max_objects=390,
+            store_threshold=True,  # the real sample has no val: its evaluation applies this threshold
         )
         real = evaluate(best, args.real, views=(1, 24), out=run / "eval-real", bf16=True, progress=False)
         pri = prior_baselines(data, split_file=split)

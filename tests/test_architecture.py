@@ -93,10 +93,13 @@ BASE = ("volt3d.config", "volt3d.domains", "volt3d.fileio")
 # The two halves of the diagram in docs/architecture.md: what a run, an evaluation or a reconstruction is
 # made of, and what makes them.
 LOWER = ("volt3d.models", "volt3d.data", "volt3d.metrics", "volt3d.losses", "volt3d.fast", "volt3d.recipe",
-         "volt3d.checkpoint", "volt3d.rundir", "volt3d.distributed", "volt3d.threads", *BASE)
+         "volt3d.checkpoint", "volt3d.rundir", "volt3d.distributed", "volt3d.threads", "volt3d.segment",
+         "volt3d.image_sources", *BASE)
 UPPER = ("volt3d.engine", "volt3d.step", "volt3d.loaders", "volt3d.prediction", "volt3d.faults",
          "volt3d.evaluation", "volt3d.analysis", "volt3d.plots", "volt3d.report", "volt3d.inference",
-         "volt3d.images", "volt3d.app", "volt3d.demo", "volt3d.paper", "volt3d.cli")
+         "volt3d.images", "volt3d.masking", "volt3d.photos", "volt3d.segment_train", "volt3d.app",
+         "volt3d.app_backend", "volt3d.app_masks", "volt3d.app_ui", "volt3d.demo", "volt3d.paper",
+         "volt3d.cli")
 RULES = [
     Rule("models import no training, data, evaluation, paper or cli code",
          lambda m: within(m, "volt3d.models"),

@@ -54,7 +54,7 @@ def test_train_writes_a_self_describing_run(run):
 def test_evaluate_analyze_report(run, data, tmp_path, capsys):
     ckpt = run / "checkpoints" / "best"
     assert main(["evaluate", "--checkpoint", str(ckpt), "--data", str(data), "--views", "1,3,24",
-                 "--workers", "0", "--fscore-workers", "1", "--quiet"]) == 0
+                 "--workers", "0", "--fscore-workers", "1", "--quiet", "--store-threshold"]) == 0
     results = json.loads((run / "eval" / "results.json").read_text())
     assert set(results["per_view"]) == {"1", "3", "24"} and results["threshold_source"] == "val"
     v24 = results["per_view"]["24"]

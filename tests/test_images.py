@@ -125,7 +125,7 @@ def test_all_transparent(tmp_path):
 
 def test_limits(tmp_path):
     Image.fromarray(photo()[0]).save(tmp_path / "big.png")
-    with pytest.raises(ImageError, match=r"big.png: 400×300 = 0.1 MP, the limit is 0 MP"):
+    with pytest.raises(ImageError, match=r"big.png: 400×300 = 0.12 MP, the limit is 0.1 MP"):
         open_image(tmp_path / "big.png", max_pixels=100_000)
     with pytest.raises(ImageError, match=r"big.png: file is .* MiB, the limit"):
         open_image(tmp_path / "big.png", max_bytes=1000)
@@ -211,8 +211,11 @@ def test_estimated_mask_on_real_renders(sample_root):
 
 def test_cluttered_photo_warns():
     with pytest.warns(BackgroundWarning, match="does not look plain"):
-        view = prepare_image(cluttered(0))
+        view = prepare_image(cluttered(0), segmenter=None)  # the border matting alone
     assert view.mask_source == "estimated" and view.confidence < 0.5 and "--mask" in view.warning
+    with pytest.warns(BackgroundWarning, match="the segmentation is unsure"):
+        view = prepare_image(cluttered(0))  # the shipped segmenter: unsure of this clutter too
+    assert view.mask_source == "segmented" and "--mask" in view.warning
     for seed in (1, 2):
         assert estimate_mask(cluttered(seed)).confidence < 0.5
 

@@ -715,7 +715,7 @@ def test_v2_dataset_is_r2n2_and_records_its_generator(tmp_path):
     v1_root = gen.generate_objects(tmp_path / "v1", {"03001627": [0]}, seed=0, config=gen.V1)
     assert gen.read_generator(v1_root) == gen.V1
     assert not (v1_root / gen.GENERATOR_FILE).exists()
-    with pytest.raises(ValueError, match="shapes=v1 materials=v1, asked for shapes=v1 materials=v2"):
+    with pytest.raises(ValueError, match="no generator.json: taken for v1.s., asked for shapes=v1"):
         gen.generate_objects(v1_root, {"03001627": [1]}, seed=0, config=gen.GeneratorConfig("v1", "v2"))
     with pytest.raises(ValueError, match="generator materials must be one of"):
         gen.GeneratorConfig("v2", "v3")

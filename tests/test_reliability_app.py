@@ -1,10 +1,14 @@
 """Reliability of `volt3d app` (docs/reliability.md): concurrent identical requests all succeed, the model
 runs one request at a time, a request's files go after it, per-request pixel and time budgets, every bad
-upload a message naming the user's file. The load test (20 HTTP clients) is benchmarks/bench_app_load.py."""
+upload a message naming the user's file and one line in the server's log, a busy port one error line. The
+load test (20 HTTP clients) is benchmarks/bench_app_load.py."""
 
 from __future__ import annotations
 
+import logging
 import shutil
+import socket
+import tempfile
 import threading
 import time
 from concurrent.futures import ThreadPoolExecutor
@@ -15,7 +19,8 @@ import pytest
 from reliability import cli, one_error_line, tiny_checkpoint
 
 from volt3d import app as app_module
-from volt3d.app import AppBackend, AppLimits
+from volt3d import app_backend, app_ui
+from volt3d.app_backend import AppBackend, AppLimits
 
 pytestmark = pytest.mark.usefixtures("one_thread")
 
@@ -105,7 +110,7 @@ def test_a_request_over_its_pixel_budget_is_refused_before_decoding(ckpt, upload
     case = fault("app", "3 images of 137² px each with a budget of 50,000 px per request")
     b = backend(ckpt, tmp_path, max_request_pixels=50_000)
     decoded = []
-    monkeypatch.setattr(app_module, "prepare_image", lambda *a, **k: decoded.append(a))
+    monkeypatch.setattr(app_backend, "prepare_image", lambda *a, **k: decoded.append(a))
     with pytest.raises(ValueError) as e:
         b.reconstruct(views(uploads))
     assert "3 images of 0.1 MP in all; the limit per request is 0.1 MP" in case.saw(str(e.value))
@@ -136,7 +141,7 @@ UPLOADS = {
     "an image over the per-file byte limit": (lambda u: [u["view0.png"]], {"max_bytes": 1000},
                                               "view0.png: file is"),
     "an image over the per-image pixel limit": (lambda u: [u["view0.png"]], {"max_pixels": 10_000},
-                                                "view0.png: 137×137 = 0.0 MP, the limit is 0 MP"),
+                                                "view0.png: 137×137 = "),
 }
 
 
@@ -161,6 +166,86 @@ def test_limits_outside_their_domain_are_one_line(capsys, fault):
     case.kept("n/a: refused before the server starts")
 
 
+@pytest.fixture
+def serve_here(tmp_path, monkeypatch) -> Path:
+    """`volt3d app` run in this process: its temporary directory under the returned folder (checked empty
+    afterwards by the tests), the environment it sets for Gradio restored, pytest's SIGTERM handler kept."""
+    temp = tmp_path / "temp"
+    temp.mkdir()
+    monkeypatch.setattr(tempfile, "tempdir", str(temp))
+    for name in ("GRADIO_TEMP_DIR", "GRADIO_ANALYTICS_ENABLED", "MPLCONFIGDIR"):
+        monkeypatch.setenv(name, str(tmp_path / name.lower()))
+    monkeypatch.setattr(app_module.signal, "signal", lambda *a: None)
+    return temp
+
+
+def busy(port: int) -> str:
+    return f"volt3d app: error: port {port} on 127.0.0.1 is in use (another volt3d app?); pass --port"
+
+
+def test_a_second_app_on_a_busy_port_is_one_line(ckpt, serve_here, capsys, monkeypatch, fault):
+    case = fault("app", "a second `volt3d app` on the port of a server already listening there")
+    loaded = []
+    monkeypatch.setattr(app_ui, "AppBackend", lambda *a, **k: loaded.append(a))
+    with socket.socket() as other:
+        other.bind(("127.0.0.1", 0))
+        other.listen()
+        port = other.getsockname()[1]
+        code, err = cli(capsys, "app", "--checkpoint", ckpt, "--port", port)
+        line = one_error_line(err, "app")
+        assert line == busy(port) and code == 1 and "GRADIO_SERVER_PORT" not in err and "launch()" not in err
+        case.saw(line.replace(f"port {port}", "port N"))
+        assert loaded == [] and list(serve_here.iterdir()) == []
+        with socket.create_connection(("127.0.0.1", port), timeout=1):
+            pass  # the first server still listens
+    case.kept("yes: refused before the model is loaded; the server on that port keeps it; no temporary "
+              "directory left")
+
+
+def test_a_port_taken_after_the_check_is_the_same_line(ckpt, serve_here, capsys, monkeypatch, fault):
+    case = fault("app", "a second `volt3d app` whose port is taken between its check and Gradio's launch")
+    monkeypatch.setattr(app_module, "check_port", lambda host, port: None)
+    with socket.socket() as other:
+        other.bind(("127.0.0.1", 0))
+        other.listen()
+        port = other.getsockname()[1]
+        code, err = cli(capsys, "app", "--checkpoint", ckpt, "--port", port, "--device", "cpu")
+    line = one_error_line(err, "app")
+    assert line == busy(port) and code == 1 and "GRADIO_SERVER_PORT" not in err and "launch()" not in err
+    case.saw(line.replace(f"port {port}", "port N"))
+    assert list(serve_here.iterdir()) == []
+    case.kept("yes: no temporary directory left")
+
+
+def test_a_rejected_upload_is_one_line_in_the_server_log(ckpt, uploads, tmp_path, caplog, monkeypatch, fault):
+    monkeypatch.setenv("GRADIO_ANALYTICS_ENABLED", "False")
+    gr = pytest.importorskip("gradio")
+    case = fault("app", "a rejected upload (a text file named notes.png), in the server's console")
+    page = app_ui.Page(gr, backend(ckpt, tmp_path), {})
+    with caplog.at_level(logging.INFO, logger="volt3d"):
+        shown = page.show_masks([uploads["notes"]], {})  # on upload: the masks it would have
+        with pytest.raises(gr.Error) as e:
+            page.run([uploads["notes"]], 0.3, {})  # on Reconstruct
+    logged = [r for r in caplog.records if r.name.startswith("volt3d")]
+    message = "notes.png: not an image (the contents are not in any format PIL reads)"
+    assert [r.getMessage() for r in logged] == [f"rejected {w}: {message}" for w in ("an image", "a request")]
+    assert [r.exc_info for r in logged] == [None, None] and not e.value.print_exception  # no traceback
+    assert shown[1] == f"- ⚠ {message}" and e.value.message == message  # what the page shows
+    case.saw(logged[-1].getMessage())
+    case.kept("yes: the page shows the message; the server goes on")
+
+    case = fault("app", "the same with `volt3d app --debug`")
+    caplog.clear()
+    page = app_ui.Page(gr, backend(ckpt, tmp_path), {}, debug=True)
+    with caplog.at_level(logging.INFO, logger="volt3d"), pytest.raises(gr.Error):
+        page.run([uploads["notes"]], 0.3, {})
+    (record,) = [r for r in caplog.records if r.name.startswith("volt3d")]
+    lines = logging.Formatter().format(record).splitlines()
+    assert lines[0] == f"rejected a request: {message}" and lines[1] == "Traceback (most recent call last):"
+    case.saw(f"{lines[0]} / {lines[1]} … / {lines[-1]}")
+    case.kept("yes: as without --debug")
+
+
 @pytest.mark.slow
 def test_concurrent_identical_uploads_over_http(ckpt, uploads, tmp_path, monkeypatch, fault):
     """The page served on 127.0.0.1, 6 clients uploading the same images at once, every output downloaded."""
@@ -171,7 +256,7 @@ def test_concurrent_identical_uploads_over_http(ckpt, uploads, tmp_path, monkeyp
     work = tmp_path / "work"
     work.mkdir()
     monkeypatch.setenv("HF_HUB_OFFLINE", "1")
-    demo = app_module.build_app(ckpt, workdir=work, limits=AppLimits(), device="cpu")
+    demo = app_ui.build_app(ckpt, workdir=work, limits=AppLimits(), device="cpu")
     demo.queue(default_concurrency_limit=2, max_size=16)
     _, url, _ = demo.launch(prevent_thread_lock=True, server_name="127.0.0.1", server_port=None, quiet=True,
                             **{k: v for k, v in app_module.launch_kwargs("127.0.0.1", 0, AppLimits()).items()

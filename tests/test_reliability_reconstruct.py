@@ -16,6 +16,8 @@ import torch
 from PIL import Image
 from reliability import cli, flip_bit, one_error_line, tiny_checkpoint
 
+from volt3d.images import ImageError, prepare_image
+
 pytestmark = pytest.mark.usefixtures("one_thread")
 
 
@@ -68,6 +70,16 @@ def _bad_inputs(tmp: Path, views: list[Path]) -> dict[str, tuple[list, str]]:
         "more images than `--max-views`": ([*v, "--out", out, "--max-views", "2"],
                                            "3 images given, the limit"),
         "two masks for three images": ([*v, "--out", out, "--mask", v[0], v[1]], "2 masks for 3 images"),
+        "`--max-views 0`": ([*v, "--out", out, "--max-views", "0"], "--max-views must be >= 1, found 0"),
+        "a mask that does not exist": ([v[0], "--out", out, "--mask", str(tmp / "nomask.png")],
+                                       "nomask.png: no such file"),
+        "`--out` inside a file": ([*v, "--out", str(text / "o.glb")],
+                                  "notes.png: is a file, expected a directory"),
+        "`--save-views` that is a file": ([*v, "--out", out, "--save-views", str(text)],
+                                          "--save-views " + str(text) + ": is a file, expected a directory"),
+        "`VOLT3D_MAX_PIXELS` that is not a number": (
+            [*v, "--out", out], "VOLT3D_MAX_PIXELS: expected a number of pixels >= 1 (e.g. 200000000), "
+                                "found 'lots'"),
     }
 
 
@@ -75,12 +87,15 @@ CASES = ["an image that does not exist", "a text file named .png", "a truncated 
          "a directory given as an image", "a PNG whose header claims 60,000 × 60,000 px",
          "`--out` with an unknown extension", "`--out` that is a directory",
          "`--out` in a directory that does not exist", "`--threshold 1.5`", "more images than `--max-views`",
-         "two masks for three images"]
+         "two masks for three images", "`--max-views 0`", "a mask that does not exist",
+         "`--out` inside a file", "`--save-views` that is a file", "`VOLT3D_MAX_PIXELS` that is not a number"]
 
 
 @pytest.mark.parametrize("name", CASES)
-def test_bad_input_is_one_line_naming_it(name, ckpt, views, tmp_path, capsys, fault):
+def test_bad_input_is_one_line_naming_it(name, ckpt, views, tmp_path, capsys, monkeypatch, fault):
     case = fault("reconstruct", name)
+    if "VOLT3D_MAX_PIXELS" in name:
+        monkeypatch.setenv("VOLT3D_MAX_PIXELS", "lots")
     (tmp_path / "out").mkdir()
     (tmp_path / "out.glb").mkdir()
     args, expected = _bad_inputs(tmp_path, views)[name]
@@ -164,13 +179,117 @@ def test_photos_without_alpha(ckpt, views, tmp_path, capsys, fault):
     out = tmp_path / "out" / "object.npy"
     out.parent.mkdir()
     code, err = cli(capsys, "reconstruct", "--checkpoint", ckpt, tmp_path / "noise.jpg", "--out", out)
+    line = case.saw(err.splitlines()[-1])
+    assert code == 0 and out.is_file() and "noise.jpg: no alpha channel; mask from the segmenter" in line
+    case.kept("yes: the output is written")
+
+    case = fault("reconstruct", "the same photo with the segmenter off (the border matting alone, API)")
+    with pytest.raises(ImageError) as e:
+        prepare_image(tmp_path / "noise.jpg", segmenter=None)
+    line = case.saw(str(e.value))
+    assert "noise.jpg: no object found against the background" in line
+    assert "the border's colour varies by" in line and "% of the border is not" not in line  # the failing one
+    case.kept("nothing written")
+
+    case = fault("reconstruct", "an RGB image of one flat grey (no object at all)")
+    Image.fromarray(np.full((120, 160, 3), 128, np.uint8)).save(tmp_path / "grey.jpg")
+    out.unlink()
+    code, err = cli(capsys, "reconstruct", "--checkpoint", ckpt, tmp_path / "grey.jpg", "--out", out)
     line = case.saw(one_error_line(err, "reconstruct"))
-    assert code == 1 and "noise.jpg: no object found against the background" in line
-    assert not out.exists()
+    assert code == 1 and "grey.jpg: no object found" in line and not out.exists()
     case.kept("nothing written")
 
     case = fault("reconstruct", "an RGB photo on a gradient background")
     code, err = cli(capsys, "reconstruct", "--checkpoint", ckpt, tmp_path / "gradient.jpg", "--out", out)
     assert code == 0 and out.is_file() and np.load(out).shape == (32, 32, 32)
-    assert "gradient.jpg: no alpha channel; mask estimated" in case.saw(err.splitlines()[-1])
+    assert "gradient.jpg: no alpha channel; mask " in case.saw(err.splitlines()[-1])  # segmented or estimated
     case.kept("yes: the output is written")
+
+
+def test_a_checkpoint_named_by_its_weights_file(ckpt, views, tmp_path, capsys, fault):
+    from volt3d.cli import main
+
+    case = fault("reconstruct", "`--checkpoint DIR/model.safetensors` (the weights file of a checkpoint "
+                                "directory)")
+    out = tmp_path / "object.npy"
+    capsys.readouterr()
+    code = main(["reconstruct", "--checkpoint", str(ckpt / "model.safetensors"), *map(str, views), "--out",
+                 str(out)])
+    printed = capsys.readouterr().out.strip()
+    assert code == 0 and out.is_file() and printed.startswith(f"wrote {out} from 3 view(s)"), printed
+    case.saw(f"accepted (its directory is read): {printed}")
+    case.kept("yes: the output is written")
+
+    case = fault("reconstruct", "`--checkpoint DIR/model.safetensors` whose meta.json is missing")
+    bare = Path(shutil.copytree(ckpt, tmp_path / "bare"))
+    (bare / "meta.json").unlink()
+    code, err = cli(capsys, "reconstruct", "--checkpoint", bare / "model.safetensors", *views, "--out", out)
+    line = case.saw(one_error_line(err, "reconstruct"))
+    assert code == 1 and "its meta file is missing: expected meta.json beside it" in line, line
+    case.kept("nothing written")
+
+    case = fault("reconstruct", "`--checkpoint` that is an image file")
+    image = Path(shutil.copy(views[0], tmp_path / "view.png"))
+    code, err = cli(capsys, "reconstruct", "--checkpoint", image, *views, "--out", tmp_path / "o.glb")
+    line = case.saw(one_error_line(err, "reconstruct"))
+    assert code == 1 and f"no checkpoint at {image}: is a .png file, not a checkpoint" in line
+    case.kept("nothing written")
+
+    case = fault("reconstruct", "`--checkpoint` that is a directory holding no checkpoint")
+    (tmp_path / "empty").mkdir()
+    code, err = cli(capsys, "reconstruct", "--checkpoint", tmp_path / "empty", *views, "--out",
+                    tmp_path / "o.glb")
+    line = case.saw(one_error_line(err, "reconstruct"))
+    assert code == 1 and "the directory holds neither model.safetensors + meta.json nor checkpoints/best" \
+        in line
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["bare", "empty", "object.npy", "view.png"]
+    case.kept("nothing written")
+
+
+def test_a_given_mask_replaces_alpha_with_a_note(ckpt, views, tmp_path, capsys, fault):
+    from volt3d.cli.inference import RECONSTRUCT_HELP
+
+    case = fault("reconstruct", "`--mask` for an RGBA image (a given mask wins over its alpha)")
+    image, mask = Path(shutil.copy(views[0], tmp_path / "view.png")), tmp_path / "mask.png"
+    Image.open(image).getchannel("A").save(mask)
+    out = tmp_path / "object.npy"
+    code, err = cli(capsys, "reconstruct", "--checkpoint", ckpt, image, "--mask", mask, "--out", out)
+    note = [line for line in err.splitlines() if "alpha" in line]
+    assert code == 0 and out.is_file() and len(note) == 1, err
+    assert f"{image}: has an alpha channel; the given mask {mask} replaces it" in case.saw(note[0])
+    order = "its --mask if one is given, which replaces the image's alpha channel"
+    assert order in " ".join(RECONSTRUCT_HELP.split())
+    case.kept("yes: the output is written; --help and docs/cli.md give that order (mask, alpha, estimate)")
+
+
+def test_a_huge_image_is_one_clean_line_and_the_limit_can_be_raised(ckpt, views, tmp_path, capsys,
+                                                                     monkeypatch, fault):
+    import warnings
+
+    case = fault("reconstruct", "a 12000 × 12000 PNG (over PIL's own decompression-bomb warning limit)")
+    big = _png_header_only(tmp_path / "big.png", 12_000)
+    out = tmp_path / "out" / "object.npy"
+    out.parent.mkdir()
+    with warnings.catch_warnings():
+        warnings.simplefilter("always")  # a PIL warning would be shown, as a log line of main
+        code, err = cli(capsys, "reconstruct", "--checkpoint", ckpt, big, "--out", out)
+    line = case.saw(one_error_line(err, "reconstruct"))
+    assert code == 1 and len(err.splitlines()) == 1 and "DecompressionBomb" not in err, err
+    assert "big.png: 12000×12000 = 144 MP, the limit is 50 MP" in line and "--max-pixels" in line
+    case.kept("nothing written")
+
+    case = fault("reconstruct", "`--max-pixels 200000000` for that PNG (the limit raised: it is decoded)")
+    code, err = cli(capsys, "reconstruct", "--checkpoint", ckpt, big, "--out", out, "--max-pixels", "2e8")
+    line = case.saw(one_error_line(err, "reconstruct"))
+    assert code == 1 and "big.png: broken or truncated image data" in line and "DecompressionBomb" not in err
+    case.kept("nothing written")
+
+    case = fault("reconstruct", "`VOLT3D_MAX_PIXELS=10000` for a 137 × 137 render")
+    monkeypatch.setenv("VOLT3D_MAX_PIXELS", "10000")
+    view = Path(shutil.copy(views[0], tmp_path / "view.png"))
+    code, err = cli(capsys, "reconstruct", "--checkpoint", ckpt, view, "--out", out)
+    line = case.saw(one_error_line(err, "reconstruct"))
+    assert code == 1 and "137×137 = 0.0188 MP, the limit is 0.01 MP" in line
+    code, err = cli(capsys, "reconstruct", "--checkpoint", ckpt, view, "--out", out, "--max-pixels", 20000)
+    assert code == 0 and out.is_file(), err  # the flag wins over the variable
+    case.kept("nothing written; with --max-pixels 20000 (the flag wins) the output is written")

@@ -1,6 +1,8 @@
 """Reliability of `volt3d train` (docs/reliability.md): bad settings are refused before anything is written,
-a non-finite model is never checkpointed, damaged run files are named, one run per directory, Ctrl-C saves,
-a kill anywhere resumes bit for bit, a full disk loses nothing.
+a non-finite model is never checkpointed, damaged run files are named, one run per directory, a run is never
+started over, cut back or resumed as another model without a word (and a damaged last resumes from best),
+Ctrl-C saves, a kill anywhere resumes bit for bit, a full disk loses nothing; `volt3d evaluate` checks its
+--out first and leaves the checkpoint as it is.
 
 Every test takes the ``fault`` fixture (conftest.py): the cases it tries go into docs/reliability.md."""
 
@@ -79,6 +81,10 @@ BAD_SETTINGS = [
     ("lrr=1", "unknown config key 'lrr'"),
     ("--device gpu", "device 'gpu': expected auto, cpu, cuda or cuda:K"),
     ("--device cuda:0", "torch sees no CUDA device"),
+    ("val_views=100", "config key 'val_views': expected at most 3 views: the val objects have 3 renderings"),
+    ("n_views=5", "config key 'n_views': expected at most 3 views: the train objects have 3 renderings"),
+    ("n_views_range=[2,30]", "config key 'n_views_range': expected at most 3 views: the train objects have 3 "
+                             "renderings"),
 ]
 
 
@@ -182,6 +188,183 @@ def test_resuming_with_another_batch_size_is_refused(run, capsys, fault):
     case.kept("yes: the checkpoints are untouched")
 
 
+# ---- a run is never started over, cut back or resumed as another model without a word ----------------------
+
+def test_a_run_directory_holding_a_run_is_not_started_over(run, data, tiny_yaml, capsys, fault):
+    case = fault("training", "`volt3d train --max-steps 1` without `--resume` into a run directory holding a "
+                             "finished run")
+    before = files(run)
+    code, err = cli(capsys, "train", "--config", tiny_yaml, "--data", data, "--out", run, "--max-steps", 1)
+    line = case.saw(one_error_line(err))
+    assert code == 1 and f"{run} already holds a training run (checkpoints/last at step 2, model 'evolt' " \
+        "preset 'small'): continue it with --resume" in line and "replace it with --overwrite" in line
+    assert files(run) == before
+    case.kept("yes: every file of the run, byte for byte")
+
+    case = fault("training", "`volt3d train --resume --overwrite`")
+    code, err = cli(capsys, "train", "--resume", "--overwrite", "--out", run, "--max-steps", 3)
+    assert code == 1 and "contradict each other" in case.saw(one_error_line(err))
+    assert files(run) == before
+    case.kept("yes: every file of the run, byte for byte")
+
+    case = fault("training", "`volt3d train --overwrite --max-steps 1` over that run (with an eval/ of it, "
+                             "and a file of the user's beside)")
+    (run / "eval").mkdir()
+    (run / "eval" / "results.json").write_text("{}")
+    (run / "notes.txt").write_text("keep me\n")
+    code, err = cli(capsys, "train", "--config", tiny_yaml, "--data", data, "--out", run, "--max-steps", 1,
+                    "--overwrite")
+    assert code == 0, err
+    assert "(checkpoints/last at step 2, model 'evolt' preset 'small')" in case.saw(
+        next(x for x in err.splitlines() if "overwrite: deleted the run" in x))
+    records = [json.loads(x) for x in (run / "metrics.jsonl").read_text().splitlines()]
+    assert [r["step"] for r in records if "loss" in r] == [1] and sum("stopped" in r for r in records) == 1
+    assert json.loads((run / LAST / "meta.json").read_text())["step"] == 1
+    assert len((run / "command.txt").read_text().splitlines()) == 1
+    assert not (run / "eval").exists() and (run / "notes.txt").read_text() == "keep me\n"
+    case.kept("n/a: replaced as asked; metrics.jsonl holds the new run's records only, the old eval/ is "
+              "gone, the user's notes.txt stays")
+
+
+def test_resuming_to_fewer_steps_than_the_run_has_changes_nothing(run, capsys, fault):
+    case = fault("training", "`volt3d train --resume --max-steps 1` on a run at step 2")
+    before = files(run)
+    code, err = cli(capsys, "train", "--resume", "--out", run, "--max-steps", 1)
+    line = case.saw(one_error_line(err))
+    assert code == 1 and f"cannot resume {run / LAST} to --max-steps 1 (max_steps): the run is already at " \
+        "step 2" in line
+    assert files(run) == before
+    case.kept("yes: every file of the run, config.json too, byte for byte")
+
+
+RESUME_AS = {  # what `--resume` is given -> what the error line must say
+    "--model volt": "as model 'volt' preset 'small': the run holds model 'evolt' preset 'small'; resume "
+                    "without --model and --preset",
+    "--preset paper": "as model 'evolt' preset 'paper': the run holds model 'evolt' preset 'small'",
+    "model_overrides.d=16": "with model_overrides d=16: the run holds model 'evolt' preset 'small' built "
+                            "with d=32, and ",
+}
+
+
+@pytest.mark.parametrize("given", list(RESUME_AS))
+def test_resuming_as_another_model_names_the_run_s_model(given, run, capsys, fault):
+    case = fault("training", f"`volt3d train --resume {given}` on a run of a tiny EVolT-small")
+    before = files(run)
+    code, err = cli(capsys, "train", "--resume", "--out", run, "--max-steps", 3, *given.split())
+    line = case.saw(one_error_line(err))
+    assert code == 1 and f"cannot resume {run / LAST} " in line and RESUME_AS[given] in line, line
+    assert "size mismatch" not in err and "Missing key" not in err
+    assert files(run) == before
+    case.kept("yes: every file of the run, byte for byte")
+
+
+def test_a_damaged_last_checkpoint_is_resumed_from_best(run, trained, tmp_path, capsys, fault):
+    from volt3d.checkpoint import verify_checkpoint, write_checksums
+
+    case = fault("training", "`volt3d train --resume` with one bit flipped in last/model.safetensors: the "
+                             "way on")
+    best = run / "checkpoints" / "best"
+    flip_bit(run / LAST / "model.safetensors", 0x01)
+    before = files(run)
+    code, err = cli(capsys, "train", "--resume", "--out", run, "--max-steps", 3)
+    line = case.saw(one_error_line(err))
+    assert code == 1 and "model.safetensors is corrupt" in line
+    assert f"cannot resume {run / LAST} (--resume-from best resumes {best}, step 2, instead" in line
+    assert files(run) == before
+    case.kept("yes: every file of the run, byte for byte")
+
+    case = fault("training", "then `volt3d train --resume-from best --max-steps 3`")
+    code, err = cli(capsys, "train", "--resume-from", "best", "--out", run, "--max-steps", 3)
+    assert code == 0, err
+    case.saw(next(x for x in err.splitlines() if "resuming from" in x))
+    reference = Path(shutil.copytree(trained, tmp_path / "reference"))
+    assert main(["train", "--resume", "--out", str(reference), "--max-steps", "3", "-q"]) == 0
+    a, b = weights(run), weights(reference)
+    assert a.keys() == b.keys() and all(torch.equal(a[k], b[k]) for k in a)
+    verify_checkpoint(run / LAST)
+    assert json.loads((run / LAST / "meta.json").read_text())["step"] == 3
+    case.kept("yes: checkpoints/last is whole again, at step 3 with the weights of a resume from a healthy "
+              "last, bit for bit")
+
+    case = fault("training", "`volt3d train --resume-from best` where best holds no training state (as a "
+                             "best written by an older volt3d)")
+    for name in ("training_state.json", "training_state.safetensors"):
+        (best / name).unlink()
+    write_checksums(best)
+    before = files(run)
+    code, err = cli(capsys, "train", "--resume-from", "best", "--out", run, "--max-steps", 4)
+    line = case.saw(one_error_line(err))
+    assert code == 1 and f"{best} holds no training state" in line and f"init_from={best}" in line
+    assert files(run) == before
+    case.kept("yes: every file of the run, byte for byte")
+
+
+# ---- evaluate: its --out checked first, the checkpoint left as it is --------------------------------------
+
+def test_evaluate_checks_its_out_first_and_leaves_the_checkpoint_as_it_is(
+        run, data, tmp_path, capsys, monkeypatch, fault):
+    from volt3d import evaluation
+    from volt3d.checkpoint import update_meta, verify_checkpoint
+
+    best = run / "checkpoints" / "best"
+    argv = ["evaluate", "--checkpoint", best, "--data", data, "--views", 1, "--workers", 0,
+            "--fscore-workers", 1]
+    predicted, predict = [], evaluation.predict
+    monkeypatch.setattr(evaluation, "predict", lambda *a, **kw: predicted.append(1) or predict(*a, **kw))
+
+    case = fault("training", "`volt3d evaluate --out notes.txt/eval` (a file where its folder would go)")
+    notes = tmp_path / "notes.txt"
+    notes.write_text("keep me\n")
+    before = files(run)
+    code, err = cli(capsys, *argv, "--out", notes / "eval")
+    line = case.saw(one_error_line(err, "evaluate"))
+    assert code == 1 and f"--out {notes / 'eval'}: cannot be made: {notes} is a file" in line
+    assert not predicted and files(run) == before and notes.read_text() == "keep me\n"
+    case.kept("yes: nothing evaluated, nothing written; the checkpoint and the file are unchanged")
+
+    case = fault("training", "`volt3d evaluate` of a checkpoint whose meta.json holds threshold 0.45 (val "
+                             "chooses another)")
+    update_meta(best, threshold=0.45)
+    before = files(best)
+    code, err = cli(capsys, *argv, "--out", tmp_path / "eval")
+    assert code == 0 and predicted and (tmp_path / "eval" / "results.json").is_file()
+    results = json.loads((tmp_path / "eval" / "results.json").read_text())
+    assert f"its meta.json keeps threshold 0.45; val chose {results['threshold']} at 1 views " \
+        "(--store-threshold writes it there)" in case.saw(next(x for x in err.splitlines() if "keeps" in x))
+    assert files(best) == before
+    case.kept("yes: the checkpoint, meta.json included, byte for byte")
+
+    case = fault("training", "`volt3d evaluate --store-threshold`")
+    code, err = cli(capsys, *argv, "--out", tmp_path / "eval", "--store-threshold")
+    stored = case.saw(next(x for x in err.splitlines() if "stored threshold" in x))
+    assert code == 0 and "(chosen on val at 1 views; was 0.45) in its meta.json (--store-threshold)" in stored
+    meta = json.loads((best / "meta.json").read_text())
+    assert meta["threshold"] == results["threshold"] and meta["metrics"]["val_views"] == 1
+    after = files(best)
+    assert {k: v for k, v in after.items() if k != "meta.json"} == \
+        {k: v for k, v in before.items() if k != "meta.json"}
+    verify_checkpoint(best)
+    case.kept("yes: only meta.json changed, as asked; the weights and state match their checksums")
+
+
+def test_evaluate_to_a_place_it_cannot_write_stops_before_evaluating(run, data, capsys, fault):
+    import tempfile
+
+    try:
+        with tempfile.TemporaryFile(dir="/sys"):
+            pytest.skip("/sys is writable here")
+    except OSError:
+        pass
+    case = fault("training", "`volt3d evaluate --out /sys/volt3d-eval` (a folder no file can be made in)")
+    before = files(run)
+    code, err = cli(capsys, "evaluate", "--checkpoint", run / "checkpoints" / "best", "--data", data,
+                    "--views", 1, "--workers", 0, "--out", "/sys/volt3d-eval")
+    line = case.saw(one_error_line(err, "evaluate"))
+    assert code == 1 and "--out /sys/volt3d-eval: cannot write the results there (/sys: " in line
+    assert files(run) == before
+    case.kept("yes: nothing evaluated; the checkpoint is unchanged")
+
+
 # ---- one run per directory; what a killed run leaves behind ------------------------------------------------
 
 def _hold_lock(run: Path, ready, release, die: bool) -> None:
@@ -221,7 +404,7 @@ def test_a_second_run_into_the_same_directory_is_refused(run, data, capsys, faul
     from volt3d.rundir import RunLock, RunLockedError
 
     with RunLock(run), pytest.raises(RunLockedError) as e:
-        engine.train(config(data, run, max_steps=3))
+        engine.train(config(data, run, max_steps=3), resume=True)
     case.saw(f"RunLockedError: {e.value}")
     case.kept("yes: nothing written")
 

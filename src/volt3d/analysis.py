@@ -19,6 +19,7 @@ qualitative and view-count figures. :mod:`volt3d.plots` draws the figures.
 
 from __future__ import annotations
 
+import contextlib
 import json
 import os
 from collections.abc import Sequence
@@ -136,6 +137,27 @@ def input_view(root, taxonomy_id: str, model_id: str) -> np.ndarray:
     return rgba[..., :3] * rgba[..., 3:] + (1 - rgba[..., 3:])
 
 
+@contextlib.contextmanager
+def _nothing_left_on_failure(out: Path):
+    """Make directory ``out`` for the block; when the block fails, remove the files it wrote there and the
+    directories made for it, so that a failed analysis leaves nothing behind."""
+    made = [p for p in (out, *out.parents) if not p.exists()]  # deepest first
+    before = set(out.iterdir()) if out.is_dir() else set()
+    out.mkdir(parents=True, exist_ok=True)
+    try:
+        yield out
+    except BaseException:
+        for p in set(out.iterdir()) - before:
+            if p.is_file():
+                p.unlink()
+        for d in made:
+            try:
+                d.rmdir()
+            except OSError:
+                break
+        raise
+
+
 def analyze(models: Sequence[Model], data_root, out_dir, *, split_file=None, split: str = "test",
             n_objects: int = 100, n_views: int = 24, seed: int = 0,
             evaluations: dict[str, dict] | None = None,
@@ -147,10 +169,15 @@ def analyze(models: Sequence[Model], data_root, out_dir, *, split_file=None, spl
 
     ``models``: ``(label, model, meta)``; meta gives ``preprocess``, ``threshold`` (default 0.3) and
     ``checkpoint``. ``evaluations``: label -> evaluation result for ``views.png``. The same
-    ``n_objects`` random test objects (``seed``) are used for every model.
+    ``n_objects`` random test objects (``seed``) are used for every model. ValueError for a count below 1
+    (``n_objects``, ``n_views``, ``batch_size``) before anything is read or made; a failure leaves nothing
+    behind (the files written so far and the directories made for ``out_dir`` are removed).
     """
-    out = Path(out_dir)
-    out.mkdir(parents=True, exist_ok=True)
+    for name, value in (("n_objects", n_objects), ("n_views", n_views), ("batch_size", batch_size)):
+        if isinstance(value, bool) or not isinstance(value, int | np.integer) or value < 1:
+            raise ValueError(f"analyze: {name} must be an integer >= 1, found {value!r}")
+    if not models:
+        raise ValueError("analyze: no models given: expected one or more (label, model, meta)")
     datasets = {lab: model_dataset(data_root, m, meta, split_file=split_file, split=split, n_views=n_views,
                                    categories=categories) for lab, m, meta in models}
     first = next(iter(datasets.values()))
@@ -159,51 +186,52 @@ def analyze(models: Sequence[Model], data_root, out_dir, *, split_file=None, spl
     objects = [dict(zip(("taxonomy_id", "model_id"), first.items[i], strict=True)) for i in idx]
     result: dict[str, Any] = {"data_root": str(data_root), "split": split, "n_views": n_views, "seed": seed,
                               "n_objects": len(idx), "objects": objects, "models": {}, "figures": []}
-    d, terms, examples = {}, {}, {}
-    for lab, model, meta in models:
-        thr = float(meta.get("threshold", 0.3))
-        c = collect(model, datasets[lab], idx, n_views=n_views, batch_size=batch_size, device=device,
-                    threshold=thr, progress=f"{lab} @{n_views} views" if progress else None)
-        entry = {"model": meta.get("model", getattr(model, "volt3d_spec", {})),
-                 "checkpoint": meta.get("checkpoint"), "threshold": thr,
-                 "iou_mean": float(c["iou"].mean()), "divergence": None}
-        if c["D"] is not None:
-            d[lab], terms[lab], examples[lab] = c["D"], c["terms"], c["example"]
-            entry["divergence"] = {"mean": c["D"].mean(1).tolist(), "std": c["D"].std(1).tolist(),
-                                   "row_terms_mean": c["terms"].mean((1, 2)).tolist(),
-                                   "row_terms_std": c["terms"].std((1, 2)).tolist(),
-                                   "per_object": c["D"].T.tolist()}
-        result["models"][lab] = entry
-    if d:
-        plot_divergence(d, out / "divergence.png")
-        plot_kde(terms, out / "divergence_kde.png")
-        o = objects[0]
-        plot_attention(examples, out / "attention.png",
-                       f"{o['taxonomy_id']}/{o['model_id']}, {n_views} views")
-        result["attention_object"] = o
-        result["figures"] += ["divergence.png", "divergence_kde.png", "attention.png"]
-    curves = {lab: view_curves(ev) for lab, ev in (evaluations or {}).items()}
-    if curves:
-        plot_views(curves, out / "views.png")
-        result["figures"].append("views.png")
-        for lab, c in curves.items():
-            result["models"].setdefault(lab, {})["per_view"] = c
-    views = [v for v in qualitative_views if v <= n_views]
-    if qualitative_objects > 0 and views:
-        rows = []
-        for i in tqdm(idx[:qualitative_objects], desc="qualitative", unit="object", leave=False,
-                      disable=not progress):
-            t, m = first.items[i]
-            item = first[(int(i), 1)]
-            pred = {lab: {v: p >= float(meta.get("threshold", 0.3))
-                          for v, p in predict(model, datasets[lab], i, views, device).items()}
-                    for lab, model, meta in models}
-            rows.append({"name": f"{t}/{m}", "input": input_view(data_root, t, m),
-                         "gt": item["voxels"].numpy(), "pred": pred})
-        plot_qualitative(rows, out / "qualitative.png", views)
-        result["figures"].append("qualitative.png")
-    (out / "analysis.json").write_text(json.dumps(result, indent=1) + "\n")
-    return result
+    with _nothing_left_on_failure(Path(out_dir)) as out:
+        d, terms, examples = {}, {}, {}
+        for lab, model, meta in models:
+            thr = float(meta.get("threshold", 0.3))
+            c = collect(model, datasets[lab], idx, n_views=n_views, batch_size=batch_size, device=device,
+                        threshold=thr, progress=f"{lab} @{n_views} views" if progress else None)
+            entry = {"model": meta.get("model", getattr(model, "volt3d_spec", {})),
+                     "checkpoint": meta.get("checkpoint"), "threshold": thr,
+                     "iou_mean": float(c["iou"].mean()), "divergence": None}
+            if c["D"] is not None:
+                d[lab], terms[lab], examples[lab] = c["D"], c["terms"], c["example"]
+                entry["divergence"] = {"mean": c["D"].mean(1).tolist(), "std": c["D"].std(1).tolist(),
+                                       "row_terms_mean": c["terms"].mean((1, 2)).tolist(),
+                                       "row_terms_std": c["terms"].std((1, 2)).tolist(),
+                                       "per_object": c["D"].T.tolist()}
+            result["models"][lab] = entry
+        if d:
+            plot_divergence(d, out / "divergence.png")
+            plot_kde(terms, out / "divergence_kde.png")
+            o = objects[0]
+            plot_attention(examples, out / "attention.png",
+                           f"{o['taxonomy_id']}/{o['model_id']}, {n_views} views")
+            result["attention_object"] = o
+            result["figures"] += ["divergence.png", "divergence_kde.png", "attention.png"]
+        curves = {lab: view_curves(ev) for lab, ev in (evaluations or {}).items()}
+        if curves:
+            plot_views(curves, out / "views.png")
+            result["figures"].append("views.png")
+            for lab, c in curves.items():
+                result["models"].setdefault(lab, {})["per_view"] = c
+        views = [v for v in qualitative_views if v <= n_views]
+        if qualitative_objects > 0 and views:
+            rows = []
+            for i in tqdm(idx[:qualitative_objects], desc="qualitative", unit="object", leave=False,
+                          disable=not progress):
+                t, m = first.items[i]
+                item = first[(int(i), 1)]
+                pred = {lab: {v: p >= float(meta.get("threshold", 0.3))
+                              for v, p in predict(model, datasets[lab], i, views, device).items()}
+                        for lab, model, meta in models}
+                rows.append({"name": f"{t}/{m}", "input": input_view(data_root, t, m),
+                             "gt": item["voxels"].numpy(), "pred": pred})
+            plot_qualitative(rows, out / "qualitative.png", views)
+            result["figures"].append("qualitative.png")
+        (out / "analysis.json").write_text(json.dumps(result, indent=1) + "\n")
+        return result
 
 
 def analysis_dir(checkpoints: Sequence[str | os.PathLike]) -> Path:

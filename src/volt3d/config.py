@@ -28,10 +28,11 @@ import re
 import tokenize
 import types
 import typing
-from pathlib import Path
 from typing import Any, TypeVar
 
 import yaml
+
+from volt3d.fileio import check_path
 
 T = TypeVar("T")
 
@@ -361,9 +362,7 @@ def describe(cfg: Any, prefix: str = "") -> list[tuple[str, str, str, str]]:
 def read_config_file(path: str | os.PathLike) -> dict[str, Any]:
     """The mapping of a YAML config file, its scalars as text (typed later, by field: see the module
     docstring). FileNotFoundError or ValueError naming the file."""
-    path = Path(path)
-    if not path.is_file():
-        raise FileNotFoundError(f"config file {path} not found")
+    path = check_path(path, "file", "config file")
     try:
         data = load_text(path.read_text())
     except ValueError as e:

@@ -71,7 +71,7 @@ def run_demo(out: Path, *, per_category: int = 40, steps: int = DEMO_STEPS, minu
     step(f"3/6 evaluate at {','.join(map(str, views))} views -> {results}")
     if not results.is_file():
         evaluate(best, data, views=views, num_workers=workers, fscore_workers=workers, device=device,
-                 progress=progress)
+                 progress=progress, store_threshold=True)  # the threshold the comparison and export apply
     unseen = UNSEEN_PER_CATEGORY if unseen_per_category is None else unseen_per_category
     compare = _compare_with_shipped(out, best, per_category, views, workers, progress, step, device=device,
                                     unseen=unseen) if unseen > 0 else []

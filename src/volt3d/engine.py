@@ -41,7 +41,7 @@ import torch.distributed as dist
 import torch.nn as nn
 from tqdm.auto import tqdm
 
-from volt3d.checkpoint import init_weights, load_meta, load_training_state, nonfinite, save_checkpoint
+from volt3d.checkpoint import init_weights, nonfinite, save_checkpoint
 from volt3d.config import to_dict
 from volt3d.distributed import DistInfo, all_reduce, setup_distributed
 from volt3d.fast import bf16_supported, to_channels_last
@@ -58,7 +58,16 @@ from volt3d.losses import get_loss
 from volt3d.models import create_model
 from volt3d.prediction import validate
 from volt3d.recipe import TrainConfig, preprocess_config
-from volt3d.rundir import RunLock, RunLog, remove_stale_temporaries, write_run_files
+from volt3d.rundir import (
+    RunLock,
+    RunLog,
+    check_weights_fit,
+    clear_run,
+    remove_stale_temporaries,
+    resume_source,
+    resume_state,
+    write_run_files,
+)
 from volt3d.step import StepResult, TrainingStep, build_optimizer, lr_factor, should_compile
 from volt3d.threads import ThreadGovernor, configure_threads
 
@@ -83,8 +92,8 @@ class LoopState:
 class Trainer:
     """One training run of ``cfg`` into ``cfg.out_dir`` (see :func:`train`); ``fit()`` runs it."""
 
-    def __init__(self, cfg: TrainConfig, *, info: DistInfo, model: nn.Module, loss_fn, splits, resumed: bool,
-                 command: str | None, ctrl_c: CtrlC):
+    def __init__(self, cfg: TrainConfig, *, info: DistInfo, model: nn.Module, loss_fn, splits,
+                 resume_from: Path | None, command: str | None, ctrl_c: CtrlC):
         self.cfg, self.info, self.ctrl_c, self.run = cfg, info, ctrl_c, Path(cfg.out_dir)
         self.last, self.best = self.run / "checkpoints" / "last", self.run / "checkpoints" / "best"
         self.governor = None
@@ -99,14 +108,13 @@ class Trainer:
         self.step = TrainingStep(self.model, cfg, info, optimizer=build_optimizer(self.model, cfg),
                                  loss_fn=loss_fn, input_size=self.model.input_size)
         self.state = LoopState()
-        if resumed:
-            self.state = LoopState(**load_training_state(self.last, self.model, self.step.optimizer,
-                                                         map_location=info.device))
+        if resume_from is not None:
+            self.state = LoopState(**resume_state(resume_from, self.model, self.step.optimizer, info.device))
         elif cfg.init_from:
             init_weights(self.model, cfg.init_from)
         if info.main:
             self.run.mkdir(parents=True, exist_ok=True)
-            write_run_files(self.run, to_dict(cfg), command, resumed)
+            write_run_files(self.run, to_dict(cfg), command, resume_from is not None)
         if info.world > 1:
             ids = [info.device] if info.device.type == "cuda" else None
             self.step.net = nn.parallel.DistributedDataParallel(self.model, device_ids=ids)
@@ -116,7 +124,8 @@ class Trainer:
                           fixed_views=cfg.n_views_range is None):
             self.step.net = torch.compile(self.step.net)
         self.budget = cfg.time_budget_minutes * 60 if cfg.time_budget_minutes else None
-        self.validated = self.state.step  # no validation again at a resumed run's first step
+        # No validation again at a resumed run's first step; resumed from best, last is rewritten at the end.
+        self.validated = self.state.step if resume_from in (None, self.last) else -1
         self.last_overhead: float | None = None
         self.times = dict.fromkeys(("step", "data_wait", "validate", "save", "log"), 0.0)
         self._start, self._elapsed0 = time.perf_counter(), self.state.elapsed
@@ -257,8 +266,9 @@ class Trainer:
         return val
 
     def save(self, val: dict[str, float] | None) -> None:
-        """``checkpoints/last`` (with optimiser and loop state) and, when ``val`` is the best so far,
-        ``checkpoints/best`` with its val threshold; never from non-finite weights."""
+        """``checkpoints/last`` and, when ``val`` is the best so far, ``checkpoints/best`` with its val
+        threshold, both with optimiser and loop state (either can be resumed); never from non-finite
+        weights."""
         s, t = self.state, time.perf_counter()
         self._clock()
         bad = nonfinite(self.model.state_dict())  # every rank, so that all stop together
@@ -275,7 +285,8 @@ class Trainer:
                 meta.update(threshold=float(threshold), threshold_source="val", metrics={"val_iou": val})
                 if val[threshold] > s.best_val:
                     s.best_val = val[threshold]
-                    save_checkpoint(self.best, self.model, meta)
+                    save_checkpoint(self.best, self.model, meta, optimizer=self.step.optimizer,
+                                    train_state=dataclasses.asdict(s))
             save_checkpoint(self.last, self.model, meta, optimizer=self.step.optimizer,
                             train_state=dataclasses.asdict(s))
         if self.info.world > 1:
@@ -340,32 +351,20 @@ class Trainer:
         self.log.close()
 
 
-def _check_resume(last: Path, cfg: TrainConfig) -> None:
-    """Refuse to resume ``last`` with a batch_size or grad_accum other than its own: the position in the
-    data (``batch_in_epoch``) and the LR schedule count batches of that size."""
-    try:
-        saved = load_meta(last if last.is_dir() else last.with_name("last.old")).get("config") or {}
-    except (OSError, ValueError):
-        return  # load_training_state names what is wrong with it
-    for key in ("batch_size", "grad_accum"):
-        if key in saved and saved[key] != getattr(cfg, key):
-            raise ValueError(f"cannot resume {last} with {key} {getattr(cfg, key)}: it was trained with "
-                             f"{key} {saved[key]}, and its position in the data and its LR schedule count "
-                             f"batches of that size; resume with {key}={saved[key]}, or train into a new "
-                             "directory")
-
-
-def train(cfg: TrainConfig, *, resume: bool = False, command: str | Sequence[str] | None = None) -> Path:
+def train(cfg: TrainConfig, *, resume: bool = False, resume_from: str = "last", overwrite: bool = False,
+          command: str | Sequence[str] | None = None) -> Path:
     """Train ``cfg.model`` on ``cfg.data_root``; returns the run directory ``cfg.out_dir``.
 
     The run directory describes itself: ``config.json``/``config.yaml`` (resolved), ``command.txt``,
     ``metrics.jsonl``, ``tensorboard/``, ``checkpoints/best`` (highest val IoU; its meta holds the val
-    threshold) and ``checkpoints/last`` (with optimiser and RNG state). ``resume=True`` continues from
-    ``checkpoints/last`` exactly where it stopped (same weights as an uninterrupted run, on CPU); without
-    a last checkpoint it starts afresh; with another ``batch_size`` or ``grad_accum`` it refuses. Stops at
-    ``epochs``, ``max_steps`` or the time budget, whichever comes first, then validates and checkpoints.
-    Run under ``torchrun`` for DDP. Faults: see :mod:`volt3d.faults` (the run directory is locked, and
-    temporaries of an interrupted write are removed, first).
+    threshold) and ``checkpoints/last``, both with optimiser and RNG state. A directory holding a run is
+    refused unless ``resume=True`` continues it from ``checkpoints/RESUME_FROM`` ("last" or "best") exactly
+    (same weights as an uninterrupted run, on CPU; no checkpoint: it starts afresh) or ``overwrite=True``
+    deletes it first; a resume that cannot continue (another model, batch_size, a max_steps passed) is
+    refused before anything is written (:func:`volt3d.rundir.resume_source`). Stops at ``epochs``,
+    ``max_steps`` or the time budget, whichever comes first, then validates and checkpoints. Run under
+    ``torchrun`` for DDP. Faults: see :mod:`volt3d.faults` (the run directory is locked, and temporaries of
+    an interrupted write are removed, first).
     """
     info = setup_distributed(cfg.device)
     if cfg.bf16 and not bf16_supported(info.device):
@@ -379,22 +378,22 @@ def train(cfg: TrainConfig, *, resume: bool = False, command: str | Sequence[str
                                  str(run))
     if isinstance(command, list | tuple):
         command = shlex.join(command)
+    source = resume_source(run, cfg, resume=resume, resume_from=resume_from, overwrite=overwrite,
+                           log=info.main)
     torch.manual_seed(cfg.seed)
     np.random.seed(cfg.seed % 2**32)
     random.seed(cfg.seed)
     loss_fn = get_loss(cfg.loss)
     model = create_model(cfg.model, cfg.preset, **cfg.model_overrides)
+    if source is not None:
+        check_weights_fit(source, model)
     splits = split_data(cfg, info, preprocess_config(cfg, model.input_size))
-    last = run / "checkpoints" / "last"
     with contextlib.ExitStack() as stack:
         if info.main:  # from here on, this process alone writes the run directory
             stack.enter_context(RunLock(run))
             remove_stale_temporaries(run, run / "checkpoints")
+            if overwrite:
+                clear_run(run)
         ctrl_c = stack.enter_context(CtrlC())
-        resumed = resume and (last.is_dir() or last.with_name("last.old").is_dir())
-        if resumed:
-            _check_resume(last, cfg)
-        elif resume and info.main:
-            logger.info(f"no checkpoint in {last}: starting afresh")
-        return Trainer(cfg, info=info, model=model, loss_fn=loss_fn, splits=splits, resumed=resumed,
+        return Trainer(cfg, info=info, model=model, loss_fn=loss_fn, splits=splits, resume_from=source,
                        command=command, ctrl_c=ctrl_c).fit()

@@ -14,6 +14,7 @@ from __future__ import annotations
 
 import logging
 import multiprocessing
+import tempfile
 import warnings
 from collections.abc import Sequence
 from concurrent.futures import ProcessPoolExecutor
@@ -22,7 +23,7 @@ from pathlib import Path
 import numpy as np
 
 from volt3d import metrics
-from volt3d.checkpoint import load_model, pretrained_name, update_meta
+from volt3d.checkpoint import META, WEIGHTS, load_model, pretrained_name, update_meta
 from volt3d.config import apply_overrides
 from volt3d.data.batching import make_loader
 from volt3d.data.r2n2 import (
@@ -35,7 +36,7 @@ from volt3d.data.r2n2 import (
 )
 from volt3d.data.transforms import Preprocess, PreprocessConfig
 from volt3d.distributed import DistInfo, gather, setup_distributed, shard
-from volt3d.fileio import atomic_write_json
+from volt3d.fileio import atomic_write_json, check_output_dir
 from volt3d.prediction import predict
 
 logger = logging.getLogger(__name__)
@@ -50,13 +51,21 @@ def _fscores(pool: ProcessPoolExecutor | None, probs: np.ndarray, voxels: np.nda
     return pool.submit(metrics.fscore_batch, pred, gt)
 
 
-def _check_views(dataset: ShapeNetR2N2, views: Sequence[int]) -> None:
-    t, m = dataset.items[0]
-    directory = rendering_dir(dataset.root, t, m)
+def _check_views(root: str | Path, item: tuple[str, str], views: Sequence[int],
+                 flag: str = "--views") -> None:
+    """ValueError naming ``flag`` (``--views``, ``--val-views``) when the objects, judged by ``item``, have
+    fewer renderings than ``max(views)``."""
+    directory = rendering_dir(root, *item)
     available = len(rendering_names(directory))
     if max(views) > available:
-        raise ValueError(f"views {max(views)} requested, but objects have {available} renderings "
-                         f"(e.g. {directory}); choose --views up to {available}")
+        raise ValueError(f"{flag} {max(views)} requested, but objects have {available} renderings "
+                         f"(e.g. {directory}); choose {flag} up to {available}")
+
+
+def _check_val_views(val_views) -> None:
+    if val_views is not None and (isinstance(val_views, bool) or not isinstance(val_views, int)
+                                  or val_views < 1):
+        raise ValueError(f"val_views (--val-views) must be an integer >= 1, found {val_views!r}")
 
 
 def evaluate(checkpoint: str | Path, data_root: str | Path, split_file: str | Path | None = None,
@@ -64,12 +73,16 @@ def evaluate(checkpoint: str | Path, data_root: str | Path, split_file: str | Pa
              val_views: int | None = None, thresholds: Sequence[float] = metrics.THRESHOLDS,
              categories: Sequence[str] | None = None,
              batch_size: int = 8, num_workers: int = 2, device: str = "auto", bf16: bool = False,
-             fscore_max_objects: int | None = None, fscore_workers: int = 2, progress: bool = True) -> dict:
+             fscore_max_objects: int | None = None, fscore_workers: int = 2, progress: bool = True,
+             store_threshold: bool = False) -> dict:
     """The field's protocol on the test split of ``data_root``; writes ``results.json`` and ``results.md``
-    to ``out`` (default: ``RUN/eval`` for a checkpoint inside ``RUN/checkpoints``) and returns the results.
+    to ``out`` (default: ``RUN/eval`` for a checkpoint inside ``RUN/checkpoints``), checked writable before
+    anything is evaluated, and returns the results.
 
     1. Threshold on val: the sample-weighted mean val IoU at each of ``thresholds`` with ``val_views``
-       views (default max(views)); the argmax is the threshold (stored into the checkpoint's meta).
+       views (default max(views)); the argmax is the threshold. The checkpoint is left as it is unless
+       ``store_threshold`` (``--store-threshold``), which writes it into the checkpoint's ``meta.json``
+       (what ``volt3d reconstruct`` and the app apply) and logs the change.
     2. Test, for each M in ``views``, the first M renderings of each object: IoU at the val threshold
        (sample-weighted mean, the Pix2Vox-family number, and class mean), the max over thresholds of the
        sample-weighted test IoU (labelled: it peeks at test, for comparison with published numbers only),
@@ -80,6 +93,9 @@ def evaluate(checkpoint: str | Path, data_root: str | Path, split_file: str | Pa
     whole results, rank 0 alone writes them. ``progress``: progress bars (rank 0).
     """
     info = setup_distributed(device)
+    if info.main:
+        _check_out(Path(out) if out is not None else eval_dir(checkpoint))
+    _check_val_views(val_views)
     model, meta = load_model(checkpoint, map_location=info.device)
     views = sorted({int(v) for v in views})
     if not views or views[0] < 1:
@@ -93,7 +109,10 @@ def evaluate(checkpoint: str | Path, data_root: str | Path, split_file: str | Pa
     loader_kw = dict(batch_size=batch_size, num_workers=num_workers, device=info.device, persistent=False)
     run_kw = dict(info=info, bf16=bf16)
 
-    val_views = val_views or views[-1]
+    val_views = views[-1] if val_views is None else val_views
+    test_items = split_items(entries, "test", categories)
+    if test_items:  # every view count is checked before the val pass, not after it
+        _check_views(data_root, test_items[0], views)
     threshold, source, val_iou = float(meta.get("threshold", 0.3)), "checkpoint", {}
     if split_items(entries, "val", categories):
         threshold, val_iou = _val_threshold(model, ShapeNetR2N2(split="val", n_views=val_views, **common),
@@ -120,7 +139,7 @@ def evaluate(checkpoint: str | Path, data_root: str | Path, split_file: str | Pa
                "threshold_source": source, "thresholds": list(thresholds), "val_views": val_views,
                "val_iou": val_iou, "data_root": str(data_root), "per_view": per_view}
     if info.main:
-        _write(results, checkpoint, meta, out)
+        _write(results, checkpoint, meta, out, store_threshold)
     return results
 
 
@@ -129,7 +148,7 @@ def _val_threshold(model, val_set: ShapeNetR2N2, val_views: int, thresholds: Seq
     """The threshold of the best sample-weighted mean val IoU at ``val_views`` views, and the mean val IoU
     at each of ``thresholds``."""
     info = run_kw["info"]
-    _check_views(val_set, [val_views])
+    _check_views(val_set.root, val_set.items[0], [val_views], "--val-views")
     mine = shard(len(val_set), info.rank, info.world)
     ious = [metrics.iou_batch(p, v, thresholds) for p, v, _ in
             predict(model, make_loader(val_set, indices=mine, **loader_kw), **run_kw,
@@ -146,7 +165,7 @@ def _test_at(model, test_set: ShapeNetR2N2, m: int, eval_t: list[float], thresho
     and class mean) and at each of ``thresholds``, F-Score@1 % at ``threshold``, per category too."""
     info = run_kw["info"]
     ti, nt = eval_t.index(threshold), len(thresholds)
-    _check_views(test_set, [m])
+    _check_views(test_set.root, test_set.items[0], [m])
     mine = shard(len(test_set), info.rank, info.world)
     ious, fs, tax = [], [], []
     for p, v, t in predict(model, make_loader(test_set, indices=mine, **loader_kw), **run_kw,
@@ -179,21 +198,48 @@ def _test_at(model, test_set: ShapeNetR2N2, m: int, eval_t: list[float], thresho
     return r
 
 
-def _write(results: dict, checkpoint: str | Path, meta: dict, out: str | Path | None) -> None:
-    """Store a val threshold into the checkpoint (a shipped model is never rewritten); write
-    ``results.json`` and ``results.md`` to ``out`` (default :func:`eval_dir`)."""
-    if results["threshold_source"] == "val" and pretrained_name(checkpoint) is None:
-        try:
-            update_meta(checkpoint, threshold=results["threshold"], threshold_source="val",
-                        metrics={**meta.get("metrics", {}), "val_iou": results["val_iou"],
-                                 "val_views": results["val_views"]})
-        except FileNotFoundError as e:  # a legacy .pth with its meta inside: nothing to update
-            warnings.warn(f"threshold not stored: {e}", RuntimeWarning, stacklevel=3)
+def _check_out(out: Path) -> None:
+    """Refuse an ``out`` that cannot take results.json before the evaluation rather than after it: a file on
+    the way to it, or a directory where this process cannot create a file (read-only, no permission).
+    Leaves nothing behind."""
+    check_output_dir(out, "--out")
+    existing = next(p for p in (out, *out.parents) if p.exists())
+    try:
+        with tempfile.TemporaryFile(dir=existing):
+            pass
+    except OSError as e:
+        raise PermissionError(f"--out {out}: cannot write the results there ({existing}: "
+                              f"{e.strerror or e}); choose another --out") from None
+
+
+def _write(results: dict, checkpoint: str | Path, meta: dict, out: str | Path | None,
+           store_threshold: bool) -> None:
+    """Write ``results.json`` and ``results.md`` to ``out`` (default :func:`eval_dir`); then, with
+    ``store_threshold``, the val threshold into the checkpoint (a shipped model is never rewritten)."""
     out = Path(out) if out is not None else eval_dir(checkpoint)
     atomic_write_json(out / "results.json", results)
     from volt3d.report import results_tables
 
     (out / "results.md").write_text(results_tables(results) + "\n")
+    chosen, kept = results["threshold"], meta.get("threshold")
+    shipped = pretrained_name(checkpoint) is not None
+    if results["threshold_source"] != "val":
+        return
+    if not store_threshold or shipped:
+        if chosen != kept:
+            logger.info(f"{checkpoint}: its meta.json keeps threshold {kept}; val chose {chosen} at "
+                        f"{results['val_views']} views" + (" (a shipped model is never rewritten)" if shipped
+                                                           else " (--store-threshold writes it there)"))
+        return
+    try:
+        update_meta(checkpoint, threshold=chosen, threshold_source="val",
+                    metrics={**meta.get("metrics", {}), "val_iou": results["val_iou"],
+                             "val_views": results["val_views"]})
+    except FileNotFoundError as e:  # a legacy .pth with its meta inside: nothing to update
+        warnings.warn(f"threshold not stored: {e}", RuntimeWarning, stacklevel=3)
+        return
+    logger.info(f"{checkpoint}: stored threshold {chosen} (chosen on val at {results['val_views']} views; "
+                f"was {kept}) in its meta.json (--store-threshold)")
 
 
 def _gathered(info: DistInfo, parts: list[np.ndarray], empty: tuple[int, ...]) -> np.ndarray:
@@ -208,6 +254,8 @@ def eval_dir(checkpoint: str | Path) -> Path:
     if name is not None:
         return Path("runs") / "pretrained" / name / "eval"
     p = Path(checkpoint).resolve()
+    if p.is_file() and p.name in (WEIGHTS, META):  # a file of a checkpoint directory: the directory
+        p = p.parent
     if (p / "checkpoints").is_dir():
         return p / "eval"
     if p.parent.name == "checkpoints":

@@ -5,6 +5,9 @@ renames it over ``NAME`` and fsyncs the directory, so the new file also survives
 call returns. A process killed in the middle leaves only the temporary, which
 :func:`volt3d.rundir.remove_stale_temporaries` deletes. One process writes one path at a time (the run
 lock, :class:`volt3d.rundir.RunLock`, keeps a second training process out of a run directory).
+
+:func:`check_path` and :func:`check_output_dir` are the one place that says what a path given by a user
+actually is (missing, a file where a folder is expected, a folder where a file is expected).
 """
 
 from __future__ import annotations
@@ -57,6 +60,40 @@ def atomic_write_bytes(path: str | Path, data: bytes) -> Path:
     return path
 
 
+def check_path(path: str | os.PathLike, kind: str, what: str) -> Path:
+    """``path`` as a Path when it is an existing ``kind`` ("file" or "directory"); otherwise an error that
+    says what the path actually is: ``WHAT PATH does not exist`` (FileNotFoundError), ``WHAT PATH: is
+    a directory, expected a file`` (IsADirectoryError), ``...: is a file, expected a directory``
+    (NotADirectoryError). ``what`` names the path for the reader: a flag (``--data``), a role (``split
+    file``), or both."""
+    path = Path(path)
+    if kind not in ("file", "directory"):
+        raise ValueError(f"check_path: kind must be 'file' or 'directory', found {kind!r}")
+    if not path.exists():
+        parent = next((p for p in path.parents if p.exists()), None)
+        also = f" ({parent} is a file)" if parent is not None and not parent.is_dir() else ""
+        raise FileNotFoundError(f"{what} {path} does not exist{also}")
+    if kind == "file" and path.is_dir():
+        raise IsADirectoryError(f"{what} {path}: is a directory, expected a file")
+    if kind == "directory" and not path.is_dir():
+        raise NotADirectoryError(f"{what} {path}: is a file, expected a directory")
+    return path
+
+
+def check_output_dir(path: str | os.PathLike, what: str) -> Path:
+    """``path`` as a Path when it is a directory or can be made one (nothing on the way to it is a file);
+    NotADirectoryError naming ``what`` and the file in the way otherwise. Makes nothing."""
+    path = Path(path)
+    for p in (path, *path.parents):
+        if p.exists():
+            if p == path and not p.is_dir():
+                raise NotADirectoryError(f"{what} {path}: is a file, expected a directory")
+            if not p.is_dir():
+                raise NotADirectoryError(f"{what} {path}: cannot be made: {p} is a file, not a directory")
+            return path
+    return path
+
+
 def atomic_write_text(path: str | Path, text: str) -> Path:
     """:func:`atomic_write_bytes` of ``text`` in UTF-8."""
     return atomic_write_bytes(path, text.encode())
@@ -73,5 +110,5 @@ def atomic_write_json(path: str | Path, obj: Any, *, indent: int = 2) -> Path:
     return atomic_write_bytes(path, json_bytes(obj, indent=indent))
 
 
-__all__ = ["atomic_write_bytes", "atomic_write_json", "atomic_write_text", "fsync_dir", "json_bytes",
-           "temporary_path"]
+__all__ = ["atomic_write_bytes", "atomic_write_json", "atomic_write_text", "check_output_dir", "check_path",
+           "fsync_dir", "json_bytes", "temporary_path"]

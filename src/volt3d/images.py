@@ -5,11 +5,12 @@ object's longest side spans about 93 px (mean over real objects; ``../shared/dat
 beside the checkout). A photo is turned into such a view in four steps:
 
 1. **Read** (:func:`open_image`): any PIL format (PNG 8/16-bit, palette, L/LA/RGB/RGBA, JPEG,
-   WebP, ...), EXIF orientation applied, file size and pixel count limited, every failure an
-   :class:`ImageError` naming the file.
-2. **Mask**: the alpha channel if it has one that is not fully opaque; else a user mask; else
-   :func:`estimate_mask` from the colour statistics of the image border (plain backgrounds only,
-   with a confidence that warns when the background is not plain).
+   WebP, ...), from a file, its bytes, a PIL image, an array or a tensor (:mod:`volt3d.image_sources`),
+   EXIF orientation applied, file size and pixel count limited, every failure an
+   :class:`ImageError` naming the file (or the type, shape and dtype given).
+2. **Mask**: a user mask if one is given; else the alpha channel if it has one that is not fully
+   opaque; else :func:`estimate_mask` from the colour statistics of the image border (plain
+   backgrounds only, with a confidence that warns when the background is not plain).
 3. **Matte** (:func:`matte`): background colour removed from the soft edge pixels.
 4. **Frame** (:func:`frame_object`): crop to the mask's bounding box, pad square so the longest
    side fills ``fill`` (93/137) of the frame, resize to 137×137.
@@ -20,7 +21,9 @@ Images: uint8 (H, W, C), C = 3 or 4; masks and alpha: float32 (H, W) in [0, 1].
 from __future__ import annotations
 
 import dataclasses
+import io
 import os
+import re
 import warnings
 from pathlib import Path
 from typing import Any
@@ -29,23 +32,29 @@ import numpy as np
 from PIL import Image, ImageOps, UnidentifiedImageError
 from scipy import ndimage
 
-FRAME = 137  # side of an R2N2 render, px
-OBJECT_FILL = 93 / 137  # mean longest side of the object's bounding box over the frame side
+from volt3d.data.framing import FRAME, OBJECT_FILL
+from volt3d.data.framing import frame_object as _frame_object
+from volt3d.image_sources import (  # the errors are re-exported: volt3d.images.ImageError
+    ImageError,
+    MissingImageError,  # noqa: F401
+    check_file,
+    describe,
+    encoded,
+    from_array,
+    is_tensor,
+    wrong_type,
+)
+
 MAX_PIXELS = 50_000_000
 MAX_FILE_BYTES = 64 * 2**20
 MIN_SIDE = 16
 WORK_SIDE = 1024  # images are shrunk to this longest side before masking; the output is 137 px
 MIN_CONFIDENCE = 0.5  # below this, estimate_mask's result is reported as unreliable
 
-ImageSource = str | os.PathLike | Image.Image | np.ndarray
-
-
-class ImageError(ValueError):
-    """An input image that cannot be used; the message names the file (or the array) and why."""
-
-
-class MissingImageError(ImageError, FileNotFoundError):
-    """The named image file does not exist."""
+# What a user may pass as an image (volt3d.image_sources): a path, an encoded file's bytes, a PIL image of
+# any mode, a numpy array or torch tensor.
+ImageSource = str | os.PathLike | bytes | bytearray | memoryview | Image.Image | np.ndarray | Any
+PIXELS_HINT = " (max_pixels; volt3d reconstruct --max-pixels N or VOLT3D_MAX_PIXELS=N raises it)"
 
 
 class BackgroundWarning(UserWarning):
@@ -66,42 +75,17 @@ class MaskEstimate:
 @dataclasses.dataclass(frozen=True)
 class PreparedView:
     """One input image after :func:`prepare_image`: ``rgba`` uint8 (137, 137, 4), transparent
-    background. ``mask_source`` is "alpha", "mask" or "estimated"; ``confidence`` is 1 unless the
-    mask was estimated; ``warning`` is the message given when the estimate is unreliable."""
+    background. ``mask_source`` is "alpha", "mask", "segmented" or "estimated"; ``confidence`` is 1
+    unless the mask was segmented or estimated; ``warning`` is the message given when that mask is
+    unsure. ``mask``: the mask that was used, float32 (H, W) in [0, 1] at the size the image was
+    read at (its longest side at most ``WORK_SIDE``), for showing beside the image."""
 
     name: str
     rgba: np.ndarray
     mask_source: str
     confidence: float = 1.0
     warning: str | None = None
-
-
-def describe(source: Any) -> str:
-    """A short name for an image source, for messages."""
-    if isinstance(source, str | os.PathLike):
-        return str(source)
-    if isinstance(source, Image.Image):
-        return getattr(source, "filename", "") or f"<PIL image {source.mode} {source.width}×{source.height}>"
-    if isinstance(source, np.ndarray):
-        return f"<array {source.dtype} {tuple(source.shape)}>"
-    return f"<{type(source).__name__}>"
-
-
-def _check_file(path: Path, max_bytes: int) -> None:
-    if not path.exists():
-        raise MissingImageError(f"{path}: no such file")
-    if path.is_dir():
-        raise ImageError(f"{path}: is a directory, expected an image file")
-    try:
-        size = path.stat().st_size
-        with open(path, "rb"):
-            pass
-    except OSError as e:
-        raise ImageError(f"{path}: cannot be read ({e.strerror or e})") from None
-    if size == 0:
-        raise ImageError(f"{path}: empty file, expected an image")
-    if size > max_bytes:
-        raise ImageError(f"{path}: file is {size / 2**20:.1f} MiB, the limit is {max_bytes / 2**20:.0f} MiB")
+    mask: np.ndarray | None = None
 
 
 def _normalise_mode(im: Image.Image, name: str) -> Image.Image:
@@ -124,24 +108,6 @@ def _normalise_mode(im: Image.Image, name: str) -> Image.Image:
         raise ImageError(f"{name}: unsupported image mode {im.mode!r} ({e})") from None
 
 
-def _from_array(a: np.ndarray, name: str) -> Image.Image:
-    if a.ndim == 3 and a.shape[2] == 1:
-        a = a[..., 0]
-    if not (a.ndim == 2 or (a.ndim == 3 and a.shape[2] in (3, 4))):
-        raise ImageError(f"{name}: expected an array (H, W), (H, W, 3) or (H, W, 4), found shape {a.shape}")
-    if a.dtype == np.bool_:
-        a = a.astype(np.uint8) * 255
-    elif a.dtype == np.uint16:
-        a = np.rint(a / 257.0).astype(np.uint8)
-    elif np.issubdtype(a.dtype, np.floating):
-        if not np.isfinite(a).all() or a.min() < 0 or a.max() > 1:
-            raise ImageError(f"{name}: float images must hold values in [0, 1], found [{a.min()}, {a.max()}]")
-        a = np.rint(a * 255).astype(np.uint8)
-    elif a.dtype != np.uint8:
-        raise ImageError(f"{name}: expected dtype uint8, uint16, bool or float in [0, 1], found {a.dtype}")
-    return Image.fromarray(np.ascontiguousarray(a))
-
-
 def open_image(
     source: ImageSource,
     *,
@@ -149,30 +115,52 @@ def open_image(
     max_bytes: int = MAX_FILE_BYTES,
     work_side: int | None = WORK_SIDE,
 ) -> Image.Image:
-    """Read ``source`` (path, PIL image or array) as an RGB or RGBA PIL image, EXIF orientation
-    applied, shrunk to ``work_side`` on its longest side. Raises :class:`ImageError` naming the
-    file for a directory, a missing, unreadable, empty, truncated or non-image file, too many pixels,
-    too many bytes, or a side shorter than ``MIN_SIDE``."""
+    """Read ``source`` (any kind of :mod:`volt3d.image_sources`: a path, an encoded file's bytes, a PIL
+    image of any mode, an array or tensor) as an RGB or RGBA PIL image, EXIF orientation applied, shrunk
+    to ``work_side`` on its longest side. Raises :class:`ImageError` naming the file (or the type, shape
+    and dtype given) for a directory, a missing, unreadable, empty, truncated or non-image file, too many
+    pixels (``max_pixels``), too many bytes, a side shorter than ``MIN_SIDE``, or a source that is no
+    image."""
     name = describe(source)
-    if isinstance(source, np.ndarray):
-        return _decode(_from_array(source, name), name, max_pixels, work_side, from_file=False)
+    if isinstance(source, np.ndarray) or is_tensor(source):
+        return _decode(from_array(source, name), name, max_pixels, work_side, from_file=False)
     if isinstance(source, Image.Image):
         return _decode(source, name, max_pixels, work_side, from_file=False)
+    if isinstance(source, bytes | bytearray | memoryview):
+        return _read(encoded(source, name, max_bytes), name, max_pixels, work_side)
     if not isinstance(source, str | os.PathLike):
-        raise ImageError(f"{name}: expected a path, a PIL image or a numpy array")
+        raise wrong_type(source, name)
     path = Path(source)
-    _check_file(path, max_bytes)
+    check_file(path, max_bytes, given=name)
+    return _read(path, name, max_pixels, work_side)
+
+
+def _read(file: Path | io.BytesIO, name: str, max_pixels: int, work_side: int | None) -> Image.Image:
+    """:func:`_decode` of an image file. PIL's own pixel limit is silenced (``max_pixels`` is ours) and its
+    refusal past twice that limit is told in our terms."""
     try:
-        with Image.open(path) as im:
-            return _decode(im, name, max_pixels, work_side, from_file=True)
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore", Image.DecompressionBombWarning)
+            with Image.open(file) as im:
+                return _decode(im, name, max_pixels, work_side, from_file=True)
     except UnidentifiedImageError:
-        raise ImageError(f"{path}: not an image (the contents are not in any format PIL reads)") from None
+        raise ImageError(f"{name}: not an image (the contents are not in any format PIL reads)") from None
     except Image.DecompressionBombError as e:
-        raise ImageError(f"{path}: too many pixels ({e})") from None
+        found = re.search(r"\((\d+) pixels\)", str(e))
+        size = _mp(int(found.group(1))) if found else "too many pixels"
+        pil = 2 * (Image.MAX_IMAGE_PIXELS or 0)
+        limit = f"the limit is {_mp(max_pixels)}{PIXELS_HINT}" if max_pixels < pil else \
+            f"more than PIL opens ({_mp(pil)})"
+        raise ImageError(f"{name}: {size}, {limit}") from None
     except ImageError:
         raise
     except OSError as e:
-        raise ImageError(f"{path}: cannot be read ({e})") from None
+        raise ImageError(f"{name}: cannot be read ({e})") from None
+
+
+def _mp(pixels: float) -> str:
+    mp = pixels / 1e6
+    return f"{mp:,.0f} MP" if mp >= 100 else f"{mp:.3g} MP"
 
 
 def _decode(im: Image.Image, name: str, max_pixels: int, work_side: int | None, *,
@@ -180,17 +168,17 @@ def _decode(im: Image.Image, name: str, max_pixels: int, work_side: int | None, 
     """Size checks, then decode, EXIF transpose, mode normalisation and shrinking; a new image."""
     w, h = im.size
     if w * h > max_pixels:
-        raise ImageError(f"{name}: {w}×{h} = {w * h / 1e6:.1f} MP, the limit is {max_pixels / 1e6:.0f} MP")
+        raise ImageError(f"{name}: {w}×{h} = {_mp(w * h)}, the limit is {_mp(max_pixels)}{PIXELS_HINT}")
     if min(w, h) < MIN_SIDE:
         raise ImageError(f"{name}: {w}×{h} px is too small, each side needs at least {MIN_SIDE} px")
     if from_file and work_side and im.format == "JPEG" and max(w, h) > 2 * work_side:
         im.draft("RGB", (work_side, work_side))  # decode JPEG at a reduced scale: much faster
     try:
         with warnings.catch_warnings():
-            warnings.simplefilter("error", Image.DecompressionBombWarning)
+            warnings.simplefilter("ignore", Image.DecompressionBombWarning)  # max_pixels is checked above
             im.load()
             im = ImageOps.exif_transpose(im)
-    except (OSError, SyntaxError, ValueError, Image.DecompressionBombWarning) as e:
+    except (OSError, SyntaxError, ValueError) as e:
         raise ImageError(f"{name}: broken or truncated image data ({e})") from None
     im = _normalise_mode(im, name)
     if work_side and max(im.size) > work_side:
@@ -278,11 +266,22 @@ def estimate_mask(rgb: np.ndarray) -> MaskEstimate:
     c_border = float(np.clip(1.0 - (outliers - 0.05) / 0.25, 0.0, 1.0))
     c_cover = float(np.clip(min((0.9 - coverage) / 0.2, coverage / 0.002), 0.0, 1.0))
     confidence = min(c_noise, c_border, c_cover)
-    reason = (
-        f"border colour noise {sigma:.1f} grey levels, {100 * outliers:.0f}% of the border is not "
-        f"background-coloured, the mask covers {100 * coverage:.1f}% of the image"
-    )
-    return MaskEstimate(alpha, background, confidence, reason)
+    return MaskEstimate(alpha, background, confidence, _mask_reason(sigma, outliers, coverage,
+                                                                    (c_noise, c_border, c_cover)))
+
+
+def _mask_reason(sigma: float, outliers: float, coverage: float, terms: tuple[float, float, float]) -> str:
+    """The criteria of :func:`estimate_mask` that lowered its confidence, the weakest first, each with the
+    value found and what a plain background gives; the three values when none did."""
+    failing = sorted((t, i) for i, t in enumerate(terms) if t < 1.0)
+    texts = (f"the border's colour varies by {sigma:.1f} grey levels (a plain background: 5 or less)",
+             f"{100 * outliers:.0f}% of the border is not background-coloured (plain: 5% or less; clutter "
+             "or an object cut by the frame)",
+             f"the mask covers {100 * coverage:.1f}% of the image (expected 0.2% to 70%)")
+    if failing:
+        return "; ".join(texts[i] for _, i in failing)
+    return (f"plain background: colour noise {sigma:.1f} grey levels, {100 * outliers:.0f}% of the border "
+            f"off it, the mask covers {100 * coverage:.1f}% of the image")
 
 
 def matte(rgb: np.ndarray, alpha: np.ndarray, background: np.ndarray | None = None) -> np.ndarray:
@@ -304,17 +303,11 @@ def matte(rgb: np.ndarray, alpha: np.ndarray, background: np.ndarray | None = No
 
 def frame_object(rgba: np.ndarray, *, size: int = FRAME, fill: float = OBJECT_FILL,
                  name: str = "") -> np.ndarray:
-    """Crop RGBA uint8 (H, W, 4) to the bounding box of alpha > 0.5, pad square (transparent) so
-    that the box's longest side is ``fill`` of the frame, centred, and resize to (size, size, 4)."""
-    opaque = rgba[..., 3] > 127
-    if not opaque.any():
-        raise ImageError(f"{name}: no object: the mask is empty")
-    ys, xs = np.nonzero(opaque)
-    x0, x1, y0, y1 = xs.min(), xs.max() + 1, ys.min(), ys.max() + 1
-    side = max(round(max(x1 - x0, y1 - y0) / fill), 1)
-    left, top = round((x0 + x1 - side) / 2), round((y0 + y1 - side) / 2)
-    crop = Image.fromarray(rgba, "RGBA").crop((left, top, left + side, top + side))  # outside: transparent
-    return np.asarray(crop.resize((size, size), Image.LANCZOS))
+    """:func:`volt3d.data.framing.frame_object`, its error an :class:`ImageError` naming the image."""
+    try:
+        return _frame_object(rgba, size=size, fill=fill)
+    except ValueError as e:
+        raise ImageError(f"{name}: {e}") from None
 
 
 def keep_frame(rgba: np.ndarray, *, size: int = FRAME, name: str = "") -> np.ndarray:
@@ -339,6 +332,7 @@ def prepare_image(
     max_bytes: int = MAX_FILE_BYTES,
     framing: str = "auto",
     warn: bool = True,
+    segmenter: Any = "shipped",
 ) -> PreparedView:
     """Read, mask, matte and frame one view (see the module docstring). An unreliable mask
     estimate issues a :class:`BackgroundWarning` (``warn``) and is reported in the result.
@@ -364,20 +358,14 @@ def prepare_image(
         if not (arr[..., 3] > 127).any():
             raise ImageError(f"{name}: the image is fully transparent (alpha is 0 everywhere): no object")
     else:
-        est = estimate_mask(rgb)
-        alpha, background, confidence, mask_source = est.alpha, est.background, est.confidence, "estimated"
-        if not (alpha > 0.5).any():
-            raise ImageError(f"{name}: no object found against the background ({est.reason})")
-        if confidence < MIN_CONFIDENCE:
-            message = (
-                f"{name}: the background does not look plain ({est.reason}; confidence {confidence:.2f}); "
-                "the estimated mask is probably wrong: give a mask (--mask) or an RGBA image with alpha"
-            )
-            if warn:
-                warnings.warn(message, BackgroundWarning, stacklevel=2)
+        from volt3d.masking import auto_mask
+
+        alpha, background, confidence, mask_source, message = auto_mask(rgb, name, segmenter)
+        if message is not None and warn:
+            warnings.warn(message, BackgroundWarning, stacklevel=2)
     rgba = matte(rgb, alpha, background)
     if framing == "keep" or (framing == "auto" and mask_source == "alpha" and im.size == (size, size)):
         rgba = keep_frame(rgba, size=size, name=name)
     else:
         rgba = frame_object(rgba, size=size, fill=fill, name=name)
-    return PreparedView(name, rgba, mask_source, confidence, message)
+    return PreparedView(name, rgba, mask_source, confidence, message, alpha)

@@ -17,7 +17,7 @@ from __future__ import annotations
 import dataclasses
 import io
 import os
-from collections.abc import Sequence
+from collections.abc import Iterable, Sequence
 from pathlib import Path
 from typing import Any
 
@@ -27,7 +27,8 @@ import trimesh
 from PIL import Image
 
 from volt3d.fileio import atomic_write_bytes
-from volt3d.images import FRAME, OBJECT_FILL, ImageSource, PreparedView, prepare_image
+from volt3d.image_sources import ImageError, a_type, is_tensor
+from volt3d.images import FRAME, MAX_PIXELS, OBJECT_FILL, ImageSource, PreparedView, prepare_image
 
 MAX_VIEWS = 64
 MESH_FORMATS = (".glb", ".obj", ".ply")
@@ -50,31 +51,57 @@ def check_output_path(path: str | os.PathLike) -> Path:
     return path
 
 
-def _as_list(images: Any) -> list:
-    if isinstance(images, str | os.PathLike | Image.Image):
+def _as_list(images: Any, what: str = "images") -> list:
+    """The views of one object: one image source (a path, bytes, PIL image, (H, W[, C]) array or tensor)
+    as a list of one, a stack (M, ...) of arrays or tensors as M views, a list or tuple as it is."""
+    if isinstance(images, str | os.PathLike | bytes | bytearray | memoryview | Image.Image):
         return [images]
-    if isinstance(images, np.ndarray):
-        return [images] if images.ndim in (2, 3) else list(images)
+    if isinstance(images, np.ndarray) or is_tensor(images):
+        paths = isinstance(images, np.ndarray) and images.ndim == 1 and images.dtype.kind in "OUS"
+        return list(images) if images.ndim >= 4 or paths else [images]
+    if images is None or isinstance(images, dict | set | frozenset) or not isinstance(images, Iterable):
+        found = a_type(images)
+        order = " (it has no order: use a list)" if isinstance(images, set | frozenset) else ""
+        raise ValueError(f"{what}: expected an image or a list of images of one object, found {found}{order}")
     return list(images)
+
+
+def _check_max_views(max_views: Any) -> int:
+    if isinstance(max_views, bool) or not isinstance(max_views, int | np.integer) or max_views < 1:
+        raise ValueError(f"max_views must be an integer >= 1 (the most views per object), "
+                         f"found {max_views!r}")
+    return int(max_views)
 
 
 def prepare_views(images: ImageSource | Sequence[ImageSource],
                   masks: Sequence[ImageSource | None] | None = None, *, max_views: int = MAX_VIEWS,
-                  framing: str = "auto", warn: bool = True) -> list[PreparedView]:
+                  framing: str = "auto", warn: bool = True,
+                  max_pixels: int = MAX_PIXELS) -> list[PreparedView]:
     """The M views of one object framed as R2N2 renders: RGBA uint8 (137, 137, 4) each, with how
-    each mask was obtained (:func:`volt3d.images.prepare_image`). ValueError for no images, more
-    than ``max_views``, or a mask count that does not match; :class:`volt3d.images.ImageError`
-    naming the file for a bad image."""
+    each mask was obtained (:func:`volt3d.images.prepare_image`). ``images``: one image source or a
+    list of them (:mod:`volt3d.image_sources`; a stack (M, H, W, C) is M views). ValueError for no
+    images, more than ``max_views``, or a mask count that does not match;
+    :class:`volt3d.images.ImageError` naming the file (or, for an image that is not a file, its place
+    in the list, type, shape and dtype) for a bad image; ``max_pixels`` bounds each image."""
+    max_views = _check_max_views(max_views)
     images = _as_list(images)
     if not images:
         raise ValueError(f"no images given: expected 1 to {max_views} views of one object")
     if len(images) > max_views:
         raise ValueError(f"{len(images)} images given, the limit is {max_views} views per object")
-    masks = [None] * len(images) if masks is None else list(masks)
+    masks = [None] * len(images) if masks is None else _as_list(masks, "masks")
     if len(masks) != len(images):
         raise ValueError(f"{len(masks)} masks for {len(images)} images: one mask per image, in order")
-    pairs = zip(images, masks, strict=True)
-    return [prepare_image(im, m, size=FRAME, fill=OBJECT_FILL, framing=framing, warn=warn) for im, m in pairs]
+    views = []
+    for i, (im, m) in enumerate(zip(images, masks, strict=True)):
+        try:
+            views.append(prepare_image(im, m, size=FRAME, fill=OBJECT_FILL, framing=framing, warn=warn,
+                                       max_pixels=max_pixels))
+        except ImageError as e:
+            if len(images) == 1 or isinstance(im, str | os.PathLike):
+                raise
+            raise ImageError(f"image {i + 1} of {len(images)}: {e}") from None
+    return views
 
 
 class Reconstructor:
@@ -92,16 +119,17 @@ class Reconstructor:
     """
 
     def __init__(self, model: torch.nn.Module, meta: dict[str, Any], *, device: str | torch.device = "cpu",
-                 max_views: int = MAX_VIEWS, fast: bool = True, compile: bool = False):
+                 max_views: int = MAX_VIEWS, fast: bool = True, compile: bool = False,
+                 max_pixels: int = MAX_PIXELS):
         from volt3d.config import apply_overrides
         from volt3d.data.transforms import Preprocess, PreprocessConfig
         from volt3d.fast import FastInference
 
+        self.max_views, self.max_pixels = _check_max_views(max_views), max_pixels
         self.meta = meta
         self.device = torch.device(device)
         self.model = model.to(self.device).eval()
         self.runner = FastInference(self.model, compile=compile) if fast else self.model
-        self.max_views = max_views
         self.threshold = float(meta.get("threshold") or 0.3)
         cfg = apply_overrides(PreprocessConfig(), dict(meta.get("preprocess") or {}))
         input_size = meta.get("input_size") or getattr(model, "input_size", None)
@@ -118,8 +146,9 @@ class Reconstructor:
     def prepare(self, images: ImageSource | Sequence[ImageSource],
                 masks: Sequence[ImageSource | None] | None = None, *,
                 framing: str = "auto", warn: bool = True) -> list[PreparedView]:
-        """:func:`prepare_views` with this reconstructor's ``max_views``."""
-        return prepare_views(images, masks, max_views=self.max_views, framing=framing, warn=warn)
+        """:func:`prepare_views` with this reconstructor's ``max_views`` and ``max_pixels``."""
+        return prepare_views(images, masks, max_views=self.max_views, framing=framing, warn=warn,
+                             max_pixels=self.max_pixels)
 
     def model_input(self, views: Sequence[PreparedView]) -> torch.Tensor:
         """(1, M, 3, S, S), normalised: what the model sees."""
@@ -142,7 +171,8 @@ class Reconstructor:
     def reconstruct(self, images: ImageSource | Sequence[ImageSource],
                     masks: Sequence[ImageSource | None] | None = None, *,
                     framing: str = "auto") -> np.ndarray:
-        """Images of one object (paths, PIL images or uint8 arrays; 1 .. max_views) ->
+        """Images of one object (paths, bytes, PIL images, arrays or tensors: :mod:`volt3d.image_sources`;
+        1 .. max_views) ->
         occupancy probabilities float32 (32, 32, 32) in [0, 1], indexed [x, y, z], +Y up.
         ``masks``: None or one per image (None entries allowed); ``framing``: see
         :func:`volt3d.images.prepare_image` (R2N2 renders are used as they are)."""
@@ -150,19 +180,23 @@ class Reconstructor:
 
 
 def load(checkpoint: str | os.PathLike, *, device: str | torch.device = "auto",
-         max_views: int = MAX_VIEWS, fast: bool = True, compile: bool = False) -> Reconstructor:
+         max_views: int = MAX_VIEWS, fast: bool = True, compile: bool = False,
+         max_pixels: int = MAX_PIXELS) -> Reconstructor:
     """The :class:`Reconstructor` of a checkpoint (directory, ``.safetensors`` + ``.json``, run
     directory, a legacy ``.pth`` read with ``weights_only=True``, or a shipped model's name such as
     ``evolt-small``). Everything needed (model name, preset, overrides, input size, preprocessing,
     threshold) comes from the checkpoint; ``device``: "auto" (a GPU where there is one), "cpu", "cuda",
-    "cuda:K" (``volt3d.distributed.pick_device``); ``fast`` and ``compile``: see :class:`Reconstructor`."""
+    "cuda:K" (``volt3d.distributed.pick_device``); ``fast`` and ``compile``: see :class:`Reconstructor`;
+    ``max_views`` (>= 1, checked before anything is loaded) and ``max_pixels`` bound each request."""
     from volt3d.checkpoint import load_model
     from volt3d.distributed import resolve_device
 
+    _check_max_views(max_views)
     device = resolve_device(device)
 
     model, meta = load_model(checkpoint, map_location=device)
-    return Reconstructor(model, meta, device=device, max_views=max_views, fast=fast, compile=compile)
+    return Reconstructor(model, meta, device=device, max_views=max_views, fast=fast, compile=compile,
+                         max_pixels=max_pixels)
 
 
 def _as_grid(grid: Any) -> np.ndarray:

@@ -16,10 +16,18 @@ from pathlib import Path
 import torch
 
 from volt3d.data.batching import EvalBatches, KeyedSamples, StoreBatches, TrainBatches, make_loader
-from volt3d.data.r2n2 import ShapeNetR2N2, load_split, resolve_split_file, split_items
+from volt3d.data.r2n2 import (
+    ShapeNetR2N2,
+    load_split,
+    rendering_dir,
+    rendering_names,
+    resolve_split_file,
+    split_items,
+)
 from volt3d.data.store import open_store
 from volt3d.data.transforms import Preprocess, PreprocessConfig
 from volt3d.distributed import DistInfo
+from volt3d.domains import ConfigError
 from volt3d.recipe import TrainConfig
 
 
@@ -36,17 +44,21 @@ class TrainingData:
 def split_data(cfg: TrainConfig, info: DistInfo, pre: PreprocessConfig
                ) -> tuple[ShapeNetR2N2, ShapeNetR2N2 | None, TrainBatches]:
     """The train and val splits of ``cfg`` (their objects checked on disk: :class:`ShapeNetR2N2` names what
-    is missing) and the order of the training batches; before anything is written."""
+    is missing; their renderings against the views ``cfg`` asks, :func:`check_views`) and the order of the
+    training batches; before anything is written."""
     split_file = resolve_split_file(cfg.data_root, cfg.split_file)
     common = dict(root=cfg.data_root, split_file=split_file, categories=cfg.categories, seed=cfg.seed,
                   cache_dir=cfg.cache_dir)
     train_views = cfg.n_views_range[1] if cfg.n_views_range else cfg.n_views
     train_set = ShapeNetR2N2(split="train", n_views=train_views, view_selection="random",
                              preprocess=Preprocess(pre, train=True), **common)
+    check_views(train_set, "n_views_range" if cfg.n_views_range else "n_views", train_views,
+                list(cfg.n_views_range) if cfg.n_views_range else cfg.n_views)
     val_set = None
     if split_items(load_split(split_file), "val", cfg.categories):
         val_set = ShapeNetR2N2(split="val", n_views=cfg.val_views, view_selection="first",
                                preprocess=Preprocess(pre, train=False), **common)
+        check_views(val_set, "val_views", cfg.val_views, cfg.val_views)
     elif info.main:
         warnings.warn(f"no val objects in {split_file or 'the packaged split'}: no validation, no best "
                       "checkpoint", RuntimeWarning, stacklevel=3)
@@ -54,6 +66,20 @@ def split_data(cfg: TrainConfig, info: DistInfo, pre: PreprocessConfig
                            n_views_range=cfg.n_views_range,
                            accum=cfg.grad_accum, rank=info.rank, world=info.world, seed=cfg.seed)
     return train_set, val_set, sampler
+
+
+def check_views(dataset: ShapeNetR2N2, key: str, views: int, found) -> None:
+    """Refuse the config key ``key`` (value ``found``) asking ``views`` views per object where the first
+    object of a category of ``dataset`` has fewer renderings: ConfigError naming the key, the count and the
+    folder, before training rather than at its first step or validation. One object per category: an
+    object with fewer renderings than the rest of its category is skipped as unreadable, naming it."""
+    firsts = dict(reversed(dataset.items))  # taxonomy id -> its first model id
+    folders = [rendering_dir(dataset.root, t, m) for t, m in firsts.items()]
+    counts = [(len(rendering_names(d)), d) for d in folders]
+    have, where = min(counts, key=lambda c: c[0])
+    if views > have:
+        raise ConfigError(key, f"at most {have} views: the {dataset.split} objects have {have} renderings "
+                               f"(e.g. {where})", found)
 
 
 def training_data(cfg: TrainConfig, info: DistInfo, pre: PreprocessConfig, splits, run: Path) -> TrainingData:

@@ -24,6 +24,8 @@ import os
 from pathlib import Path
 from typing import Any
 
+from volt3d.fileio import check_output_dir, check_path
+
 
 def _spelling(name: str) -> str:
     # One spelling of a model's name: lower case, "+" as "p", letters and digits only ("Pix2Vox++/A",
@@ -250,19 +252,31 @@ def _read_text(run_dir: Path, names: tuple[str, ...]) -> tuple[str, str] | None:
     return None
 
 
+# What a report shows of a run directory; one that holds none of it is not a run directory.
+RUN_FILES = ("metrics.jsonl", "config.json", "config.yaml", "command.txt", "analysis", "eval")
+
+
+def _check_run(run: Path) -> Path:
+    """``run`` if it is a directory holding something a report shows; an error naming what it is else."""
+    check_path(run, "directory", "report: run directory")
+    if not any((run / n).exists() for n in RUN_FILES) and find_evaluation(run) is None:
+        raise ValueError(f"report: {run} is not a run directory: it holds none of {', '.join(RUN_FILES)} nor "
+                         "an evaluation JSON (what volt3d train, evaluate and analyze write there)")
+    return run
+
+
 def write_report(run_dirs: list[Path], out: Path) -> Path:
     """Write ``out/report.md`` and ``out/report.html`` (plus ``out/curves_<run>.png``) for the runs.
 
     Each run directory contributes its evaluation (see :func:`find_evaluation`) to the tables,
     ``analysis/*.png`` and ``analysis/analysis.json``, ``metrics.jsonl`` (curves), ``config.json`` or
-    ``config.yaml`` and ``command.txt``. Missing pieces are skipped and listed. Returns the HTML path.
+    ``config.yaml`` and ``command.txt``. Missing pieces are skipped and listed; a run that is missing, not a
+    directory or holds none of them (:data:`RUN_FILES`) is refused before anything is written. Returns
+    the HTML path.
     """
-    out = Path(out)
+    runs = [_check_run(Path(r)) for r in run_dirs]
+    out = check_output_dir(out, "report: output directory")
     out.mkdir(parents=True, exist_ok=True)
-    runs = [Path(r) for r in run_dirs]
-    for r in runs:
-        if not r.is_dir():
-            raise FileNotFoundError(f"report: run directory {r} does not exist")
     taken: set[str] = set()
     evaluations, labels = {}, set()
     md = ["# volt3d report", ""]

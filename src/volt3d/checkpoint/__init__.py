@@ -21,7 +21,7 @@ Integrity: a checkpoint directory holds ``checksums.sha256`` (``sha256sum -c`` r
 the files written as bytes (``model.safetensors``, ``training_state.safetensors``, ``training_state.json``);
 each is checked when it is read, and one that changed since (a flipped bit, a partial copy) is refused with
 :class:`CorruptCheckpointError` naming it. ``meta.json`` is left out on purpose: it is the checkpoint's
-human-readable description, which people and ``volt3d evaluate`` (the val threshold) edit; its keys are
+human-readable description, which people and ``volt3d evaluate --store-threshold`` edit; its keys are
 checked by type instead. A directory without ``checksums.sha256`` is read unchecked, and so is a
 ``NAME.safetensors`` + ``NAME.json`` pair (the shipped models) unless a ``NAME.sha256`` lies beside it.
 

@@ -12,8 +12,10 @@ import torch.nn as nn
 
 import volt3d
 from volt3d.checkpoint.integrity import (
+    META,
     STATE_JSON,
     STATE_TENSORS,
+    WEIGHTS,
     CorruptCheckpointError,
     load_tensors,
     nonfinite,
@@ -31,7 +33,9 @@ def load_meta(path: str | Path) -> dict[str, Any]:
     if not meta_path.is_file():
         if weights.suffix in (".pth", ".pt"):
             return {}
-        raise FileNotFoundError(f"checkpoint {weights}: its meta file {meta_path} is missing")
+        beside = f"{META} beside it (a checkpoint directory) or " if weights.name == WEIGHTS else ""
+        raise FileNotFoundError(f"checkpoint {weights}: its meta file is missing: expected {beside}"
+                                f"{meta_path} (a {weights.name} + {meta_path.name} pair)")
     meta = read_json(meta_path, "checkpoint meta")
     if not isinstance(meta, dict) or "model" not in meta:
         raise ValueError(f"checkpoint meta {meta_path}: expected a JSON object with key 'model' "

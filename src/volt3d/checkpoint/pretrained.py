@@ -10,7 +10,7 @@ from volt3d.checkpoint.integrity import META, WEIGHTS
 
 # Models shipped inside the package, loaded by name wherever a checkpoint is taken (docs/pretrained.md).
 PRETRAINED_DIR = Path(__file__).resolve().parent.parent / "pretrained"
-PRETRAINED = ("evolt-small",)
+PRETRAINED = ("evolt-small", "evolt-small-photo")
 
 
 def pretrained_name(path: str | Path) -> str | None:
@@ -21,8 +21,9 @@ def pretrained_name(path: str | Path) -> str | None:
 
 
 def resolve(path: str | Path) -> tuple[Path, Path]:
-    """``(weights file, meta file)`` of a shipped model's name (:data:`PRETRAINED`), a checkpoint directory,
-    ``.safetensors``/``.pth`` file or run directory; ``FileNotFoundError`` naming what was looked for."""
+    """``(weights file, meta file)`` of a shipped model's name (:data:`PRETRAINED`), a checkpoint directory
+    (or its ``model.safetensors`` or ``meta.json``), ``.safetensors``/``.pth`` file or run directory;
+    ``FileNotFoundError`` saying what the path is and what was looked for."""
     name = pretrained_name(path)
     if name is not None:
         weights = PRETRAINED_DIR / f"{name}.safetensors"
@@ -31,6 +32,8 @@ def resolve(path: str | Path) -> tuple[Path, Path]:
                                     f"({weights} is missing): reinstall volt3d with its package data")
         return weights, weights.with_suffix(".json")
     path = Path(path)
+    if path.is_file() and (path.name == META or (path.name == WEIGHTS and (path.parent / META).is_file())):
+        path = path.parent  # a file of a checkpoint directory: the directory is meant
     candidates = [path, path.with_name(path.name + ".old"), path / "checkpoints" / "best",
                   path / "checkpoints" / "last"]
     for p in candidates:
@@ -38,9 +41,18 @@ def resolve(path: str | Path) -> tuple[Path, Path]:
             return p / WEIGHTS, p / META
     if path.is_file() and path.suffix in (".safetensors", ".pth", ".pt"):
         return path, path.with_suffix(".json")
-    raise FileNotFoundError(f"no checkpoint at {path}: expected a directory with {WEIGHTS} and {META}, a run "
-                            "directory with checkpoints/best, a .safetensors file with a .json beside it, or "
-                            f"the name of a shipped model ({', '.join(PRETRAINED)})")
+    expected = (f"expected a directory with {WEIGHTS} and {META}, a run directory with checkpoints/best, a "
+                f".safetensors file with a .json beside it, or the name of a shipped model "
+                f"({', '.join(PRETRAINED)})")
+    if not path.exists():
+        found = "does not exist"
+    elif path.is_file():
+        found = f"is a {path.suffix or 'file without extension'} file, not a checkpoint"
+    else:
+        held = [n for n in (WEIGHTS, META) if (path / n).is_file()]
+        found = (f"the directory holds {held[0]} but not {({WEIGHTS, META} - set(held)).pop()}" if held else
+                 f"the directory holds neither {WEIGHTS} + {META} nor checkpoints/best")
+    raise FileNotFoundError(f"no checkpoint at {path}: {found}; {expected}")
 
 
 def shipped_data(name: str = "evolt-small"):

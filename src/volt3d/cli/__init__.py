@@ -10,7 +10,9 @@ the dataset root it reads, ``--out`` for what it writes, ``--workers`` for its p
 (default ``auto``), ``--threads``. Every command also takes ``-v``/``--verbose`` (debug log lines),
 ``-q``/``--quiet`` (warnings and errors only, no progress bars) and ``--debug`` (tracebacks); they are
 added here, once, to each parser that lacks them. Library code logs through ``logging``: this module
-alone attaches a handler, for the duration of :func:`main`. Progress bars are on when stderr is a
+alone attaches a handler, for the duration of :func:`main`, and shows the library's ``warnings.warn``
+through it too (``volt3d CMD: warning: ...``, no source line). Positional arguments may follow flags
+(:func:`parse`). Progress bars are on when stderr is a
 terminal and ``-q`` is not given (``args.progress``). Old flag spellings documented in the previous
 release still work for one release, with a deprecation warning (:func:`deprecated_alias`).
 """
@@ -21,9 +23,10 @@ import argparse
 import importlib
 import logging
 import sys
+import warnings
 
 # Modules that add subcommands; each has register(subparsers).
-_COMMAND_MODULES = ("data", "engine", "inference", "paper", "config")
+_COMMAND_MODULES = ("data", "engine", "inference", "photos", "paper", "config")
 
 # Optional modules -> the extra of volt3d that installs them (pyproject.toml).
 EXTRAS = {"gradio": "app", "selenium": "dev", "pytest": "dev"}
@@ -66,6 +69,30 @@ def deprecated_alias(parser: argparse.ArgumentParser, old: str, new: str, **kwar
     dest = new.lstrip("-").replace("-", "_")
     parser.add_argument(old, dest=dest, action=_Deprecated, replacement=new, help=argparse.SUPPRESS,
                         **kwargs)
+
+
+def check_paths(args: argparse.Namespace, **kinds: str) -> None:
+    """Each path flag given (``data="directory"``, ``split_file="file"``, ``out="output directory"``) is what
+    it must be, before any work: ``--data ROOT does not exist``, ``--split-file F: is a directory, expected
+    a file``, ``--out D: is a file, expected a directory`` (:func:`volt3d.fileio.check_path`)."""
+    from volt3d.fileio import check_output_dir, check_path
+
+    for dest, kind in kinds.items():
+        value, flag = getattr(args, dest, None), "--" + dest.replace("_", "-")
+        if value is None:
+            continue
+        if kind == "output directory":
+            check_output_dir(value, flag)
+        else:
+            check_path(value, kind, flag)
+
+
+def check_counts(args: argparse.Namespace, *dests: str) -> None:
+    """Each count flag given (``objects``, ``batch_size``, ...) is at least 1; ValueError naming the flag."""
+    for dest in dests:
+        value = getattr(args, dest, None)
+        if value is not None and value < 1:
+            raise ValueError(f"--{dest.replace('_', '-')} must be >= 1, found {value}")
 
 
 def _subparsers(parser: argparse.ArgumentParser):
@@ -166,9 +193,42 @@ def _missing_module(e: ModuleNotFoundError, command: str) -> str:
     return f"volt3d {command}: error: {e} (a dependency of volt3d is missing: reinstall it)"
 
 
+def _leaf(parser: argparse.ArgumentParser, args: argparse.Namespace) -> argparse.ArgumentParser:
+    """The parser of the (sub)subcommand ``args`` was parsed for (``data check``: two levels down)."""
+    for name in (getattr(args, d, None) for d in ("command", "data_command", "config_command")):
+        sub = next((a.choices.get(name) for a in parser._actions if isinstance(a, argparse._SubParsersAction)
+                    and name in a.choices), None)
+        if sub is None:
+            break
+        parser = sub
+    return parser
+
+
+def parse(parser: argparse.ArgumentParser, argv: list[str] | None) -> argparse.Namespace:
+    """``parser.parse_args(argv)``, except that a command's list of positional arguments (the KEY=VALUE
+    overrides of ``train``, the images of ``reconstruct``, the runs of ``report``) may continue after a
+    flag: argparse fills it from its first stretch only and calls the later ones unrecognised
+    (``train --max-steps 3 lr=1e-3``); they join it, in order. Anything else unrecognised is still the
+    usage error of the subcommand."""
+    args, extra = parser.parse_known_args(argv)
+    leaf = _leaf(parser, args)
+    lists = [a for a in leaf._actions if not a.option_strings and a.nargs in ("*", "+")]
+    if extra and len(lists) == 1 and not any(x.startswith("-") for x in extra):
+        setattr(args, lists[0].dest, [*(getattr(args, lists[0].dest) or []), *extra])
+        extra = []
+    if extra:
+        leaf.error(f"unrecognized arguments: {' '.join(extra)}")
+    return args
+
+
+def _log_warning(message, category, filename, lineno, file=None, line=None) -> None:
+    # warnings.showwarning while main runs: a warning of the library is one log line, as every other one.
+    logger.warning(str(message))
+
+
 def main(argv: list[str] | None = None) -> int:
     parser = build_parser()
-    args = parser.parse_args(argv)
+    args = parse(parser, argv)
     if not getattr(args, "func", None):
         parser.print_help()
         return 2
@@ -182,6 +242,7 @@ def main(argv: list[str] | None = None) -> int:
     handler.setFormatter(_Formatter(command))
     root.addHandler(handler)
     root.setLevel(level)
+    show_warning, warnings.showwarning = warnings.showwarning, _log_warning
     try:
         for note in getattr(args, "_deprecated", None) or []:
             logger.warning(note)
@@ -208,6 +269,7 @@ def main(argv: list[str] | None = None) -> int:
               "--debug shows the traceback to report)", file=sys.stderr)
         return 1
     finally:
+        warnings.showwarning = show_warning
         root.removeHandler(handler)
         root.setLevel(old_level)
 

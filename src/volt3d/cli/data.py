@@ -8,8 +8,10 @@ from pathlib import Path
 
 
 def _generate(args: argparse.Namespace) -> int:
+    from volt3d.cli import check_paths
     from volt3d.data.procedural.generate import GeneratorConfig, generate_dataset, per_category_for_train
 
+    check_paths(args, out="output directory")
     per_category = args.per_category
     if args.train_per_category is not None:
         per_category = per_category_for_train(args.train_per_category)
@@ -20,7 +22,8 @@ def _generate(args: argparse.Namespace) -> int:
         workers=args.workers,
         categories=args.categories,
         progress=args.progress,
-        config=GeneratorConfig(args.shapes or args.generator, args.materials or args.generator),
+        config=GeneratorConfig(args.shapes or args.generator, args.materials or args.generator, args.cameras),
+        overwrite=args.overwrite,
     )
     print(f"wrote {out}")
     return 0
@@ -32,12 +35,16 @@ def _root(args: argparse.Namespace) -> Path:
         raise ValueError(f"two dataset roots: {args.root} and --data {args.data}; give one")
     if args.root is None and args.data is None:
         raise ValueError("no dataset root: pass ROOT (or --data ROOT)")
-    return args.root or args.data
+    from volt3d.fileio import check_path
+
+    return check_path(args.root or args.data, "directory", "dataset root")
 
 
 def _check(args: argparse.Namespace) -> int:
+    from volt3d.cli import check_paths
     from volt3d.data.check import check_dataset
 
+    check_paths(args, split_file="file")
     root = _root(args)
     problems = check_dataset(root, split_file=args.split_file, progress=args.progress)
     for problem in problems:
@@ -51,14 +58,24 @@ def _check(args: argparse.Namespace) -> int:
 
 def _show(args: argparse.Namespace) -> int:
     from volt3d.data.show import contact_sheet
+    from volt3d.fileio import check_output_dir
 
-    print(f"wrote {contact_sheet(_root(args), args.model_id, args.out)}")
+    root = _root(args)
+    if args.out.is_dir():
+        raise IsADirectoryError(f"--out {args.out}: is a directory, expected a file name such as sheet.png")
+    check_output_dir(args.out.parent, f"--out {args.out}: its folder")
+    print(f"wrote {contact_sheet(root, args.model_id, args.out)}")
     return 0
 
 
 def _gap(args: argparse.Namespace) -> int:
+    from volt3d.cli import check_paths
     from volt3d.data.gap import gap_report
+    from volt3d.fileio import check_path
 
+    check_paths(args, real="directory", out="output directory")
+    for root in args.procedural:
+        check_path(root, "directory", "--procedural")
     paths = gap_report(args.real, args.procedural, args.out, per_category=args.per_category,
                        categories=args.categories)
     print("wrote " + ", ".join(str(p) for p in paths.values()))
@@ -88,7 +105,9 @@ def _add_generate(sub: argparse._SubParsersAction) -> None:
         help="write a procedural ShapeNet (13 categories) in the exact R2N2 format",
         description="Generate part-based objects of the 13 ShapeNet categories, render 24 views each "
         "(137x137 RGBA, R2N2 camera convention) and voxelise them to 32³ binvox, with a 70/10/20 "
-        "ShapeNet.json split. The same arguments give the same bytes; an interrupted run resumes.",
+        "ShapeNet.json split. The same arguments give the same bytes; an interrupted run resumes, a "
+        "finished one is left as it is. A root holding another dataset (another split or generator, or "
+        "a ShapeNet.json made by hand) is refused unless --overwrite.",
     )
     gen.add_argument("--out", type=Path, required=True, help="output root (created if needed)")
     size = gen.add_mutually_exclusive_group(required=True)
@@ -97,6 +116,9 @@ def _add_generate(sub: argparse._SubParsersAction) -> None:
                       help="size the set by its training split: the fewest objects per category with N in "
                            "train (2000 gives 2,857 per category, 37,141 in all: the ShapeNet-R2N2 scale)")
     gen.add_argument("--seed", type=int, default=0, metavar="S", help="random seed (default: 0)")
+    gen.add_argument("--overwrite", action="store_true",
+                     help="--out holds another dataset: replace it (its split file, and every object but "
+                          "those these arguments would write again byte for byte, are deleted first)")
     gen.add_argument("--workers", type=int, default=2, metavar="N", help="worker processes (default: 2)")
     gen.add_argument(
         "--categories",
@@ -115,6 +137,11 @@ def _add_generate(sub: argparse._SubParsersAction) -> None:
     gen.add_argument("--materials", choices=("v1", "v2"), default=None,
                      help="materials only, overriding --generator (v2: wood, fabric, leather and metal "
                           "textures, flat coloured parts, per-material highlights)")
+    gen.add_argument("--cameras", choices=("r2n2", "photo"), default="r2n2",
+                     help="r2n2 (default): R2N2's views (elevation 25-30°, one lens); photo: the procedural "
+                          "photo split, views from elevation 0-60° with lenses of 25-65°, framed as "
+                          "`reconstruct` frames a photo, and each view also as a 256² JPEG in procedural "
+                          "clutter with its mask (photos/); see docs/photos.md")
     gen.set_defaults(func=_generate)
 
 

@@ -127,6 +127,7 @@ def _threads(args: argparse.Namespace) -> None:
 
 
 def cmd_train(args: argparse.Namespace) -> int:
+    args.resume = args.resume or args.resume_from is not None
     cfg = _train_config(args)
     if args.print_config:
         import yaml
@@ -138,19 +139,24 @@ def cmd_train(args: argparse.Namespace) -> int:
     from volt3d.engine import train
 
     command = _command("train", args, positional=("overrides",))
-    run = train(cfg, resume=args.resume, command=command)
+    run = train(cfg, resume=args.resume, resume_from=args.resume_from or "last", overwrite=args.overwrite,
+                command=command)
     print(f"run directory: {run}")
     return 0
 
 
 def cmd_evaluate(args: argparse.Namespace) -> int:
+    from volt3d.cli import check_counts, check_paths
     from volt3d.evaluation import eval_dir, evaluate
 
+    check_counts(args, "val_views", "batch_size", "fscore_max_objects")
+    check_paths(args, data="directory", split_file="file")
     _threads(args)
     results = evaluate(args.checkpoint, args.data, split_file=args.split_file, views=args.views, out=args.out,
                        val_views=args.val_views, batch_size=args.batch_size, num_workers=args.workers,
                        device=args.device, bf16=args.bf16, fscore_max_objects=args.fscore_max_objects,
-                       fscore_workers=args.fscore_workers, progress=args.progress)
+                       fscore_workers=args.fscore_workers, progress=args.progress,
+                       store_threshold=args.store_threshold)
     out = args.out or eval_dir(args.checkpoint)
     print(f"{args.checkpoint}: threshold {results['threshold']} (chosen on {results['threshold_source']}); "
           f"wrote {out}/results.json and results.md")
@@ -166,6 +172,10 @@ def cmd_analyze(args: argparse.Namespace) -> int:
         logger.warning("a checkpoint given without --checkpoint is deprecated and will be an error in the "
                        "next release: use volt3d analyze --checkpoint CKPT [CKPT ...]")
     checkpoints = [*(args.checkpoint or []), *args.legacy_checkpoints] or ["evolt-small"]
+    from volt3d.cli import check_counts, check_paths
+
+    check_counts(args, "objects", "views", "batch_size")
+    check_paths(args, data="directory", split_file="file", out="output directory")
     _threads(args)
     out = Path(args.out) if args.out else analysis_dir(checkpoints)
     result = analyze_checkpoints(checkpoints, args.data, out, device=args.device, split_file=args.split_file,
@@ -176,16 +186,20 @@ def cmd_analyze(args: argparse.Namespace) -> int:
 
 
 def cmd_report(args: argparse.Namespace) -> int:
+    from volt3d.cli import check_paths
     from volt3d.report import write_report
 
+    check_paths(args, out="output directory")
     out = Path(args.out) if args.out else (Path(args.runs[0]) if len(args.runs) == 1 else Path("report"))
     print(f"report: {write_report([Path(r) for r in args.runs], out)}")
     return 0
 
 
 def cmd_demo(args: argparse.Namespace) -> int:
+    from volt3d.cli import check_paths
     from volt3d.demo import run_demo
 
+    check_paths(args, out="output directory")
     _threads(args)
     t = time.perf_counter()
     report = run_demo(Path(args.out), per_category=args.per_category, steps=args.steps, minutes=args.minutes,
@@ -210,13 +224,14 @@ DESCRIPTIONS = {
     "train": ("train a registered model on a ShapeNet-R2N2-layout root",
               "Train a model (volt, evolt, volt_plus, pix2vox_*, r2n2, attsets). Writes RUN/config.json, "
               "config.yaml, command.txt, metrics.jsonl, tensorboard/, checkpoints/best (by val IoU) and "
-              "checkpoints/last (with optimiser and RNG state, for --resume)."),
+              "checkpoints/last, both with optimiser and RNG state (for --resume, --resume-from best). A "
+              "RUN that holds a run is refused unless --resume or --overwrite says what to do with it."),
     "evaluate": ("the field's protocol: threshold on val, IoU and F-Score@1%% on test",
                  "Choose the threshold on val (the argmax of mean val IoU over 0.2, 0.3, 0.4, 0.5), apply "
                  "it to test with the first M renderings of each object for each M in --views: IoU "
                  "(sample-weighted and class mean), the max over thresholds (labelled: it peeks at test), "
-                 "F-Score@1%, per category. Writes results.json and results.md; stores the threshold in "
-                 "the checkpoint."),
+                 "F-Score@1%, per category. Writes results.json and results.md; the checkpoint is left "
+                 "as it is (--store-threshold writes the val threshold into its meta.json)."),
     "analyze": ("view divergence, attention maps, IoU vs views, qualitative figure",
                 "For one or more checkpoints (e.g. VolT and EVolT side by side): divergence D per encoder "
                 "layer over random test objects (Fig. 5), its KDE (supplement), attention heatmaps (Fig. 4), "
@@ -271,6 +286,12 @@ def _add_train(subparsers: argparse._SubParsersAction) -> None:
                    help="stop cleanly after MINUTES (the LR schedule follows the budget), then validate")
     p.add_argument("--config", default=None, metavar="FILE.yaml", help="YAML mapping of TrainConfig keys")
     p.add_argument("--resume", action="store_true", help="continue exactly from RUN/checkpoints/last")
+    p.add_argument("--resume-from", default=None, choices=("last", "best"),
+                   help="continue exactly from RUN/checkpoints/last or best (implies --resume; best is "
+                        "the way on when last is damaged; the run goes on from best's step)")
+    p.add_argument("--overwrite", action="store_true",
+                   help="RUN holds a run: delete it (checkpoints, metrics, config, eval, analysis) and start "
+                        "afresh; without --resume or --overwrite, a RUN holding a run is refused")
     p.add_argument("--workers", type=int, default=None, metavar="N",
                    help="DataLoader worker processes (default 2; the num_workers key)")
     p.add_argument("--device", default=None, help=DEVICE_HELP)
@@ -298,6 +319,9 @@ def _add_evaluate(subparsers: argparse._SubParsersAction) -> None:
                    help="F-score on the first N test objects only (recorded as fscore_n)")
     p.add_argument("--device", default="auto", help=DEVICE_HELP)
     p.add_argument("--bf16", action="store_true", help="bf16 autocast")
+    p.add_argument("--store-threshold", action="store_true",
+                   help="write the threshold chosen on val into the checkpoint's meta.json (what "
+                        "reconstruct and the app use); by default the checkpoint is left as it is")
 
 
 def _add_analyze(subparsers: argparse._SubParsersAction) -> None:

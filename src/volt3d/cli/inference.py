@@ -3,6 +3,8 @@
 from __future__ import annotations
 
 import argparse
+import os
+import warnings
 from pathlib import Path
 
 # volt3d.inference's FORMATS, MAX_VIEWS, METHODS and volt3d.images' MAX_PIXELS, MAX_FILE_BYTES, repeated so
@@ -12,16 +14,22 @@ MAX_VIEWS = 64
 METHODS = ("marching_cubes", "cubes")
 MAX_PIXELS = 50_000_000
 MAX_FILE_BYTES = 64 * 2**20
+MAX_PIXELS_ENV = "VOLT3D_MAX_PIXELS"  # the default of reconstruct --max-pixels; read by max_pixels() only
 
 RECONSTRUCT_HELP = """\
 Reconstruct one object from 1 to --max-views images of it (any size; PNG, JPEG, WebP, ...).
 
-Each image is masked (its alpha channel; else --mask; else estimated from the image border,
-which works for a plain background and warns when it does not look plain), cropped to the object
+Each image is masked (its --mask if one is given, which replaces the image's alpha channel, with a
+note; else its alpha channel; else found by the shipped segmenter, trained on procedural clutter,
+or on a plain background matted from the border colour; a mask it is unsure of is warned about,
+per image: check it, or give --mask), cropped to the object
 with a margin and padded square so the object is framed as in the ShapeNet-R2N2 renders, then
 preprocessed as the checkpoint's test images were. The output format follows the extension of
 --out: .glb .obj .ply (a watertight mesh in the unit cube, +Y up), .binvox (occupancy > T),
 .npy (the (32, 32, 32) occupancy probabilities, indexed [x, y, z]).
+
+Images of more than --max-pixels pixels (default 50,000,000, or the environment variable
+VOLT3D_MAX_PIXELS) are refused before they are decoded.
 
 examples:
   volt3d reconstruct photo1.jpg photo2.jpg --out chair.glb       (the shipped evolt-small)
@@ -51,7 +59,8 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     p.add_argument("--threshold", type=float, default=None, metavar="T",
                    help="occupancy threshold for meshes and .binvox (default: the checkpoint's, set on val)")
     p.add_argument("--mask", nargs="+", default=None, metavar="MASK",
-                   help="one mask per image, in order (white = object; same aspect ratio as its image)")
+                   help="one mask per image, in order (white = object; same aspect ratio as its image); "
+                        "a given mask replaces the image's own alpha channel")
     p.add_argument("--method", choices=METHODS, default="marching_cubes",
                    help="meshing: smooth iso-surface (default) or the voxels' cubes")
     p.add_argument("--smooth", action="store_true", help="Taubin-smooth the mesh")
@@ -67,6 +76,8 @@ def register(subparsers: argparse._SubParsersAction) -> None:
                         "--no-fast runs fp32")
     p.add_argument("--max-views", type=int, default=MAX_VIEWS,
                    help=f"most images accepted (default {MAX_VIEWS})")
+    p.add_argument("--max-pixels", type=float, default=None, metavar="N",
+                   help=f"most pixels per image (default ${MAX_PIXELS_ENV} if set, else {MAX_PIXELS:,})")
     p.set_defaults(func=run_reconstruct)
 
     a = subparsers.add_parser("app", help="web page: upload images, see the 3D reconstruction",
@@ -107,25 +118,78 @@ def _threads(args: argparse.Namespace) -> None:
     configure_threads(args.threads)
 
 
-def run_reconstruct(args: argparse.Namespace) -> int:
-    from volt3d.inference import check_output_path, load, prepare_views, save
+def max_pixels(flag: float | None) -> int:
+    """The pixel limit per image: ``--max-pixels``, else ``$VOLT3D_MAX_PIXELS``, else MAX_PIXELS (the one
+    place the variable is read); ValueError naming the flag or the variable for a value that is no
+    positive count."""
+    if flag is None and not os.environ.get(MAX_PIXELS_ENV):
+        return MAX_PIXELS
+    where, text = ("--max-pixels", f"{flag:g}") if flag is not None else \
+        (MAX_PIXELS_ENV, os.environ[MAX_PIXELS_ENV])
+    try:
+        n = float(text.replace("_", "").replace(",", ""))
+    except ValueError:
+        n = 0.0
+    if not 1 <= n < float("inf"):
+        raise ValueError(f"{where}: expected a number of pixels >= 1 (e.g. 200000000), found {text!r}")
+    return int(n)
 
-    out = check_output_path(args.out)  # before any work: a typo in --out fails at once
+
+def _check_arguments(args: argparse.Namespace) -> Path:
+    """Every argument of ``reconstruct`` that can be checked before any work; returns --out."""
+    from volt3d.fileio import check_output_dir, check_path
+    from volt3d.inference import check_output_path
+
+    out = check_output_path(args.out)  # a typo in --out fails at once
+    if args.max_views < 1:
+        raise ValueError(f"--max-views must be >= 1, found {args.max_views}")
     if args.mask is not None and len(args.mask) != len(args.images):
         raise ValueError(f"{len(args.mask)} masks for {len(args.images)} images: "
                          "give one --mask per image, in order")
     if args.threshold is not None and not 0 < args.threshold < 1:
         raise ValueError(f"--threshold must be in (0, 1), found {args.threshold}")
     if not out.parent.is_dir():
-        raise FileNotFoundError(f"output directory {out.parent} does not exist")
-    views = prepare_views(args.images, args.mask, max_views=args.max_views, framing=args.framing, warn=False)
+        check_path(out.parent, "directory", "output directory")  # says what is there instead
+    if args.save_views:
+        check_output_dir(args.save_views, "--save-views")
+    return out
+
+
+def _note_replaced_alpha(images: list[str], masks: list[str] | None) -> None:
+    """One note per image whose own alpha channel a given --mask replaces (the mask wins over alpha)."""
+    from PIL import Image
+
     from volt3d.cli import logger
 
+    for image, mask in zip(images, masks or [], strict=False):
+        try:
+            with warnings.catch_warnings():
+                warnings.simplefilter("ignore", Image.DecompressionBombWarning)  # the size was checked
+                with Image.open(image) as im:
+                    alpha = im.mode in ("RGBA", "LA", "La", "PA", "RGBa") or "transparency" in im.info
+        except (OSError, ValueError):
+            continue
+        if alpha:
+            logger.info(f"{image}: has an alpha channel; the given mask {mask} replaces it")
+
+
+def run_reconstruct(args: argparse.Namespace) -> int:
+    from volt3d.inference import load, prepare_views, save
+
+    out = _check_arguments(args)
+    views = prepare_views(args.images, args.mask, max_views=args.max_views, framing=args.framing, warn=False,
+                          max_pixels=max_pixels(args.max_pixels))
+    from volt3d.cli import logger
+
+    _note_replaced_alpha(args.images, args.mask)
     for v in views:
         if v.warning:
             logger.warning(v.warning)
         elif v.mask_source == "estimated":
             logger.info(f"{v.name}: no alpha channel; mask estimated from the plain background "
+                        f"(confidence {v.confidence:.2f})")
+        elif v.mask_source == "segmented":
+            logger.info(f"{v.name}: no alpha channel; mask from the segmenter "
                         f"(confidence {v.confidence:.2f})")
     if args.save_views:
         from PIL import Image
@@ -163,5 +227,5 @@ def run_app(args: argparse.Namespace) -> int:
     except ConfigError as e:
         raise e.where(flags.get(e.key, e.key)) from None
     serve(args.checkpoint, host=args.host, port=args.port, data_root=args.data, limits=limits,
-          device=args.device, fast=args.fast, compile=args.compile)
+          device=args.device, fast=args.fast, compile=args.compile, debug=args.debug)
     return 0

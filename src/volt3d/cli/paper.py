@@ -55,7 +55,9 @@ def cmd_paper(args: argparse.Namespace) -> int:
         arg = "data" if key == "data_root" else key
         if getattr(args, arg) is None:
             setattr(args, arg, getattr(PaperPlan, key))
+    from volt3d.cli import check_paths
 
+    check_paths(args, out="output directory", results="output directory")
     fields = dict(out=args.out, results=args.results, doc=args.doc or None, real_root=args.real_data,
                   progress=not args.quiet)  # its stage lines are a log: kept when not a terminal
     if args.quick:

@@ -14,6 +14,7 @@ from pathlib import Path
 
 from volt3d.data.binvox import read_binvox
 from volt3d.data.r2n2 import SPLITS, load_split, read_png_rgba, rendering_dir, voxel_path
+from volt3d.fileio import check_path
 
 # Valid ranges of the metadata fields (degrees; distance in units of the R2N2 base distance).
 METADATA_RANGES = {
@@ -100,8 +101,10 @@ def check_dataset(
     An empty list means the root is well formed.
     """
     root = Path(root)
-    if not root.is_dir():
-        return [f"{root}: dataset root does not exist"]
+    try:
+        check_path(root, "directory", "dataset root")
+    except OSError as e:
+        return [str(e)]
     problems = [
         f"{root / sub}: missing (a ShapeNet-R2N2 root holds ShapeNetRendering/ and ShapeNetVox32/)"
         for sub in ("ShapeNetRendering", "ShapeNetVox32")

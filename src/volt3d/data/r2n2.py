@@ -30,39 +30,75 @@ from PIL import Image
 
 from volt3d.data.binvox import read_binvox
 from volt3d.data.transforms import Preprocess, PreprocessConfig
-from volt3d.fileio import atomic_write_bytes
+from volt3d.fileio import atomic_write_bytes, check_path
 
 SPLITS = ("train", "val", "test")
 RENDER_SIZE = 137
 
 
+SPLIT_SCHEMA = ('a JSON list of {"taxonomy_id": "...", "taxonomy_name": "...", "train": [model ids], '
+                '"val": [...], "test": [...]}, one per category')
+
+
 def load_split(split_file: str | os.PathLike | None = None) -> list[dict[str, Any]]:
-    """Read a ``ShapeNet.json``-format split file; None reads the packaged standard split."""
+    """Read a ``ShapeNet.json``-format split file (:data:`SPLIT_SCHEMA`); None reads the packaged standard
+    split. ValueError naming the file, the entry and the key for anything off the schema."""
     if split_file is None:
         source = importlib.resources.files("volt3d.data") / "splits" / "ShapeNet.json"
         name, text = "volt3d/data/splits/ShapeNet.json", source.read_text()
     else:
-        name, text = str(split_file), Path(split_file).read_text()
+        path = check_path(split_file, "file", "split file")
+        name = str(path)
+        try:
+            text = path.read_text()
+        except UnicodeDecodeError:
+            raise ValueError(f"{name}: not text (expected {SPLIT_SCHEMA})") from None
     try:
         entries = json.loads(text)
     except json.JSONDecodeError as e:
         raise ValueError(f"{name}: not valid JSON ({e})") from None
     if not isinstance(entries, list):
-        raise ValueError(f"{name}: expected a list of taxonomy entries, found {type(entries).__name__}")
+        raise ValueError(f"{name}: expected {SPLIT_SCHEMA}; found {_json_kind(entries)}")
+    if not entries:
+        raise ValueError(f"{name}: the split lists no categories (an empty list); expected {SPLIT_SCHEMA}")
     for i, entry in enumerate(entries):
-        missing = [k for k in ("taxonomy_id", "taxonomy_name", *SPLITS) if k not in entry]
-        if missing:
-            raise ValueError(f"{name}: entry {i} lacks keys {missing} (has {sorted(entry)})")
+        _check_entry(entry, f"{name}: entry {i}")
     return entries
+
+
+def _json_kind(x: Any) -> str:
+    # A JSON value as the reader wrote it: 'a number (3)', 'text ("abc")', 'a list of 2', ...
+    kind = {dict: "an object", list: "a list", str: "text", bool: "a boolean", type(None): "null"}.get(
+        type(x), "a number")
+    shown = json.dumps(x)
+    return f"{kind} ({shown[:40]}{'…' if len(shown) > 40 else ''})"
+
+
+def _check_entry(entry: Any, where: str) -> None:
+    if not isinstance(entry, dict):
+        raise ValueError(f"{where} is {_json_kind(entry)}, expected an object "
+                         '{"taxonomy_id", "taxonomy_name", "train", "val", "test"}')
+    missing = [k for k in ("taxonomy_id", "taxonomy_name", *SPLITS) if k not in entry]
+    if missing:
+        raise ValueError(f"{where} lacks keys {missing} (has {sorted(entry)})")
+    for key in ("taxonomy_id", "taxonomy_name"):
+        if not isinstance(entry[key], str) or not entry[key]:
+            raise ValueError(f"{where}: key {key!r}: expected text, found {_json_kind(entry[key])}")
+    for split in SPLITS:
+        ids = entry[split]
+        if not isinstance(ids, list) or not all(isinstance(m, str) and m for m in ids):
+            listed = isinstance(ids, list)
+            bad = next(m for m in ids if not isinstance(m, str) or not m) if listed else ids
+            what = " an item that is" if listed else ""
+            raise ValueError(f"{where} ({entry['taxonomy_id']}): key {split!r}: expected a list of model ids "
+                             f"(text), found{what} {_json_kind(bad)}")
 
 
 def resolve_split_file(data_root: str | os.PathLike, split_file: str | os.PathLike | None) -> Path | None:
     """The split file of a root: ``split_file``, else ``ROOT/ShapeNet.json``, else None (the packaged
     split)."""
     if split_file is not None:
-        if not Path(split_file).is_file():
-            raise FileNotFoundError(f"split file {split_file} not found")
-        return Path(split_file)
+        return check_path(split_file, "file", "split file")
     own = Path(data_root) / "ShapeNet.json"
     return own if own.is_file() else None
 
@@ -164,9 +200,7 @@ class ShapeNetR2N2(torch.utils.data.Dataset):
         cache_dir: str | os.PathLike | None = None,
         seed: int = 0,
     ):
-        self.root = Path(root)
-        if not self.root.is_dir():
-            raise FileNotFoundError(f"dataset root {self.root} does not exist")
+        self.root = check_path(root, "directory", "dataset root")
         for sub in ("ShapeNetRendering", "ShapeNetVox32"):
             if not (self.root / sub).is_dir():
                 raise FileNotFoundError(

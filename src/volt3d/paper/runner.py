@@ -124,7 +124,7 @@ def evaluate_run(plan: PaperPlan, run: RunSpec, root: str | Path | None = None,
                         views=sorted({1, 8, max(plan.views)} & set(plan.views)) if real else run.views,
                         batch_size=plan.eval_batch, num_workers=0 if real else plan.recipe["num_workers"],
                         fscore_workers=1 if real else plan.fscore_workers,
-                        progress=plan.progress and not real)
+                        progress=plan.progress and not real, store_threshold=not real)
 
 
 def _load() -> float | None:

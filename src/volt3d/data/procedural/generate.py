@@ -44,6 +44,9 @@ from volt3d.data.binvox import write_binvox
 from volt3d.data.camera import camera_from_metadata
 from volt3d.fileio import atomic_write_json
 
+from . import photo
+from .claim import SPLIT_FILE, claim_root
+from .render import render_shape
 from .shapes import FAMILIES, VERSIONS, build_shape, resolve_category
 from .voxelize import voxelize
 
@@ -51,6 +54,7 @@ VIEWS = 24
 TMP_DIR = ".procedural-tmp"
 SPLIT = (0.7, 0.1, 0.2)
 GENERATOR_FILE = "generator.json"
+CAMERAS = ("r2n2", "photo")
 
 
 @dataclasses.dataclass(frozen=True)
@@ -61,15 +65,26 @@ class GeneratorConfig:
 
     shapes: str = "v2"
     materials: str = "v2"
+    cameras: str = "r2n2"  # or "photo": the cameras and the photo split of :mod:`.photo`
 
     def __post_init__(self):
         for what in ("shapes", "materials"):
             if getattr(self, what) not in VERSIONS:
                 raise ValueError(f"generator {what} must be one of {VERSIONS}, found {getattr(self, what)!r}")
+        if self.cameras not in CAMERAS:
+            raise ValueError(f"generator cameras must be one of {CAMERAS}, found {self.cameras!r}")
 
     @property
     def is_v1(self) -> bool:
-        return self.shapes == "v1" and self.materials == "v1"
+        return self.shapes == "v1" and self.materials == "v1" and self.cameras == "r2n2"
+
+    def record(self) -> dict:
+        """What ``generator.json`` records (``cameras`` only where it is not R2N2's: the bytes of the
+        roots written before photo cameras existed stay the same)."""
+        meta = dataclasses.asdict(self)
+        if self.cameras == "r2n2":
+            del meta["cameras"]
+        return meta
 
 
 DEFAULT = GeneratorConfig()
@@ -83,23 +98,25 @@ def read_generator(root: str | os.PathLike) -> GeneratorConfig | None:
     path = root / GENERATOR_FILE
     if path.is_file():
         meta = json.loads(path.read_text())
-        return GeneratorConfig(meta["shapes"], meta["materials"])
+        return GeneratorConfig(meta["shapes"], meta["materials"], meta.get("cameras", "r2n2"))
     if next((root / "ShapeNetVox32").glob("*/*/model.binvox"), None) is not None:
         return V1
     return None
 
 
-def _claim(root: Path, config: GeneratorConfig) -> None:
-    """Refuse a root whose objects another generator drew; record a non-v1 generator in it."""
+def _claim(root: Path, config: GeneratorConfig, split: list[dict], overwrite: bool = False) -> None:
+    """Refuse a root of another generator or split unless ``overwrite`` (:mod:`.claim`); record ours."""
     found = read_generator(root)
-    if found is not None and found != config:
+    if found is not None and found != config and not overwrite:
+        how = "" if (root / GENERATOR_FILE).is_file() else f" (it has no {GENERATOR_FILE}: taken for v1's)"
         raise ValueError(
-            f"{root} holds objects of generator shapes={found.shapes} materials={found.materials}, "
-            f"asked for shapes={config.shapes} materials={config.materials}: write to another root"
+            f"{root} holds objects of generator shapes={found.shapes} materials={found.materials} "
+            f"cameras={found.cameras}{how}, asked for shapes={config.shapes} materials={config.materials} "
+            f"cameras={config.cameras}: write to another root, or replace it: --overwrite (overwrite=True)"
         )
-    if not config.is_v1 and found is None:
-        meta = {"generator": "volt3d.data.procedural", **dataclasses.asdict(config)}
-        atomic_write_json(root / GENERATOR_FILE, meta)
+    meta = None if config.is_v1 else {"generator": "volt3d.data.procedural", **config.record()}
+    claim_root(root, split, same_generator=found in (None, config), overwrite=overwrite,
+               record=(GENERATOR_FILE, meta))
 
 
 def object_seeds(seed: int, taxonomy_id: str, index: int) -> tuple[np.random.Generator, np.random.Generator]:
@@ -137,9 +154,12 @@ def _six_digits(v: float) -> float:
 
 
 def write_object(
-    renderer, out_dir: Path, taxonomy_id: str, index: int, seed: int, config: GeneratorConfig | None = None
+    renderer, out_dir: Path, taxonomy_id: str, index: int, seed: int, config: GeneratorConfig | None = None,
+    photos: bool = True,
 ) -> str:
-    """Generate, render, voxelise and atomically write one object; returns its model id."""
+    """Generate, render, voxelise and atomically write one object; returns its model id. ``photos``: with
+    photo cameras, also write its views as photos in clutter (:mod:`.photo`; the generator does so for
+    val and test objects only: training reads the framed renders)."""
     config = config or DEFAULT
     mid = model_id(seed, taxonomy_id, index)
     render_dst = out_dir / "ShapeNetRendering" / taxonomy_id / mid
@@ -152,12 +172,12 @@ def write_object(
     else:
         shape = build_shape(taxonomy_id, shape_rng, config.shapes, config.materials,
                             material_seed(seed, taxonomy_id, index))
-    rows = sample_views(view_rng)
-    cameras = [camera_from_metadata(*row) for row in rows]
-    if shape.surfaces is None:
-        images = renderer.render(shape.mesh(), cameras)
+    if config.cameras == "photo":
+        rows = photo.sample_photo_views(view_rng, VIEWS)
+        images = photo.frame_views(render_shape(renderer, shape, [photo.photo_camera(r) for r in rows]))
     else:
-        images = renderer.render(shape.mesh(), cameras, shape.surface_attributes(), shape.exposure)
+        rows = sample_views(view_rng)
+        images = render_shape(renderer, shape, [camera_from_metadata(*row) for row in rows])
     occupancy, scale, translate = voxelize(shape)
 
     tmp_render = out_dir / TMP_DIR / f"{taxonomy_id}-{mid}.render"
@@ -172,6 +192,10 @@ def write_object(
         Image.fromarray(image, mode="RGBA").save(rendering / name, format="PNG", compress_level=1)
     (rendering / "renderings.txt").write_text("".join(f"{n}\n" for n in names))
     (rendering / "rendering_metadata.txt").write_text(format_metadata(rows))
+    if config.cameras == "photo" and photos:
+        scene_rng = np.random.default_rng(np.random.SeedSequence([seed, int(taxonomy_id), index]).spawn(4)[3])
+        others = photo.distractor_views(renderer, scene_rng, config.shapes, config.materials)
+        photo.write_photos(tmp_render / "photos", images, others, scene_rng)
     tmp_vox.mkdir()
     write_binvox(
         tmp_vox / "model.binvox",
@@ -247,28 +271,31 @@ def generate_objects(
     per_category: int | None = None,
     workers: int = 1,
     progress: bool = False,
+    overwrite: bool = False,
 ) -> Path:
     """Write the objects ``indices[taxonomy_id]`` (as :func:`generate_dataset` would write them: the same
     bytes) and a ``ShapeNet.json`` listing them; returns ``out_dir``. For some objects of a large set, e.g.
     its test split, without generating the set. ``per_category``: the size of that set, so that each
     object is listed under its own split in it (the split :func:`generate_dataset` would write); without
-    it, all are listed under ``test``. Resumable like :func:`generate_dataset`."""
+    it, all are listed under ``test``. Resumable and refusing like :func:`generate_dataset`."""
     config = config or DEFAULT
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
-    _claim(out, config)
-    todo = [(str(out), t, int(i), seed, config) for t, idx in indices.items() for i in idx]
-    mids = _write_all(out, todo, workers=workers, progress=progress)
     split = []
     for t, idx in indices.items():
-        own = {i: mids[(t, int(i))] for i in idx}
+        own = {int(i): model_id(seed, t, int(i)) for i in idx}
         entry = {"taxonomy_id": t, "taxonomy_name": FAMILIES[t][0], "train": [], "val": [],
                  "test": sorted(own.values())}
         if per_category is not None:
             for part in ("train", "val", "test"):
                 entry[part] = sorted(own[i] for i in split_indices(per_category, seed, t, part) if i in own)
         split.append(entry)
-    _write_split(out, split)
+    _claim(out, config, split, overwrite)
+    train = {t: set(split_indices(per_category, seed, t, "train") if per_category else ()) for t in indices}
+    todo = [(str(out), t, int(i), seed, config, int(i) not in train[t])
+            for t, idx in indices.items() for i in idx]
+    _write_all(out, todo, workers=workers, progress=progress)
+    atomic_write_json(out / SPLIT_FILE, split)
     return out
 
 
@@ -282,15 +309,18 @@ def _worker_init() -> None:
     _WORKER_RENDERER = Renderer()
 
 
-def _worker_task(task: tuple[str, str, int, int, GeneratorConfig]) -> tuple[str, int, str]:
-    out_dir, tax, index, seed, config = task
-    return tax, index, write_object(_WORKER_RENDERER, Path(out_dir), tax, index, seed, config)
+Task = tuple[str, str, int, int, GeneratorConfig, bool]  # root, category, index, seed, config, photos
 
 
-def _write_all(out: Path, todo: list[tuple[str, str, int, int, GeneratorConfig]], *, workers: int,
+def _worker_task(task: Task) -> tuple[str, int, str]:
+    out_dir, tax, index, *rest = task
+    return tax, index, write_object(_WORKER_RENDERER, Path(out_dir), tax, index, *rest)
+
+
+def _write_all(out: Path, todo: list[Task], *, workers: int,
                progress: bool, total: int | None = None) -> dict[tuple[str, int], str]:
-    """Write the objects ``todo`` ((root, category, index, seed, config) each) in ``workers`` processes,
-    each with its own GL context; returns their model ids by (category, index)."""
+    """Write the objects ``todo`` (:data:`Task` each) in ``workers`` processes, each with its own GL
+    context; returns their model ids by (category, index)."""
     from tqdm import tqdm
 
     from .render import Renderer
@@ -307,8 +337,8 @@ def _write_all(out: Path, todo: list[tuple[str, str, int, int, GeneratorConfig]]
         if workers == 1 or len(todo) <= 1:
             renderer = Renderer() if todo else None
             try:
-                for out_s, t, i, s, c in todo:
-                    mids[(t, i)] = write_object(renderer, Path(out_s), t, i, s, c)
+                for out_s, t, i, *rest in todo:
+                    mids[(t, i)] = write_object(renderer, Path(out_s), t, i, *rest)
                     bar.update(1)
             finally:
                 if renderer is not None:
@@ -326,10 +356,6 @@ def _write_all(out: Path, todo: list[tuple[str, str, int, int, GeneratorConfig]]
     return mids
 
 
-def _write_split(out: Path, split: list[dict]) -> None:
-    atomic_write_json(out / "ShapeNet.json", split)
-
-
 def generate_dataset(
     out_dir: str | os.PathLike,
     per_category: int,
@@ -338,13 +364,15 @@ def generate_dataset(
     categories: Sequence[str] | None = None,
     progress: bool = True,
     config: GeneratorConfig | None = None,
+    overwrite: bool = False,
 ) -> Path:
     """Generate ``per_category`` objects of each category (all 13 by default; ids or names) under
     ``out_dir`` with ``workers`` processes (each with its own GL context); returns ``out_dir``.
 
     Objects already complete in ``out_dir`` (from an interrupted run with the same arguments) are
     skipped. ``config`` picks the generator (default :data:`DEFAULT`, v2/v2; ``V1`` writes the bytes
-    of the large set); a root drawn by another generator is refused. Raises
+    of the large set); a root holding another generator's objects or another split is refused unless
+    ``overwrite``, which deletes what the new dataset does not hold (:mod:`.claim`). Raises
     ``volt3d.data.procedural.render.RenderBackendError`` where no OpenGL backend is available,
     ValueError for bad arguments.
     """
@@ -357,15 +385,16 @@ def generate_dataset(
     config = config or DEFAULT
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
-    _claim(out, config)
     ids = {t: [model_id(seed, t, i) for i in range(per_category)] for t in taxa}
+    split = [{"taxonomy_id": t, "taxonomy_name": FAMILIES[t][0], **split_ids(ids[t], seed, t)} for t in taxa]
+    _claim(out, config, split, overwrite)
+    train = {t: set(split_ids(ids[t], seed, t)["train"]) for t in taxa}
     todo = [
-        (str(out), t, i, seed, config)
+        (str(out), t, i, seed, config, ids[t][i] not in train[t])
         for t in taxa
         for i in range(per_category)
         if not (out / "ShapeNetVox32" / t / ids[t][i] / "model.binvox").is_file()
     ]
     _write_all(out, todo, workers=workers, progress=progress, total=len(taxa) * per_category)
-    _write_split(out, [{"taxonomy_id": t, "taxonomy_name": FAMILIES[t][0], **split_ids(ids[t], seed, t)}
-                       for t in taxa])
+    atomic_write_json(out / SPLIT_FILE, split)
     return out

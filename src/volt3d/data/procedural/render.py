@@ -315,3 +315,10 @@ class Renderer:
 
     def release(self) -> None:
         self.ctx.release()
+
+
+def render_shape(renderer: Renderer, shape, cameras: list[Camera]) -> np.ndarray:
+    """``renderer.render`` of a procedural ``Shape`` (``.shapes``) with its materials, v1 or v2."""
+    if shape.surfaces is None:
+        return renderer.render(shape.mesh(), cameras)
+    return renderer.render(shape.mesh(), cameras, shape.surface_attributes(), shape.exposure)

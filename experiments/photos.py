@@ -1,0 +1,348 @@
+"""Photos: the segmenter, the model retrained for photo cameras, and their evaluation (docs/photos.md).
+
+    python experiments/photos.py data         # photo- and R2N2-camera versions of large-set objects
+    python experiments/photos.py segmenter    # trains src/volt3d/pretrained/segmenter.safetensors
+    python experiments/photos.py train        # evolt-small retrained on both cameras (resumable)
+    python experiments/photos.py report       # results/photos/photos.json and the tables of docs/photos.md
+
+``data`` writes, with generator v2, the first ``--train-per-category`` training objects, 10 val and
+``--test-per-category`` test objects of each category of the large set (``--per-category 2858 --seed 0``:
+the set the shipped model was trained and chosen on, so no test object here was trained on), twice:
+``runs/photos/data-photo`` with photo cameras (``--cameras photo``: elevation 0-60°, lenses 25-65°; photos
+in clutter for the val and test objects) and ``runs/photos/data-r2n2`` with R2N2's cameras (the bytes of
+the shipped model's own v2 training data). ``runs/photos/data-both`` lists the objects of both under one
+split (links, the photo-camera ones renamed ``p-<id>``), for training.
+
+``segmenter`` trains the segmenter on the training objects of both roots in procedural clutter
+(:mod:`volt3d.segment_train`), validated on their val objects. ``train`` starts from the shipped
+``evolt-small`` and trains on ``data-both`` with the one recipe at a lower LR (a fine-tune), validated on
+both cameras' val objects. ``report`` scores the shipped and the retrained model, each through
+``volt3d.load(...).reconstruct`` with the segmenter, on: the real objects on real photographs
+(``volt3d photos make-real``; evaluation only), the procedural photo split (24 photos each, against the
+same objects from R2N2 cameras), and the R2N2 protocol on the v2 test objects; with the priors of the
+training objects beside every figure.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import sys
+import time
+from pathlib import Path
+
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+
+from common import BASE, ROOT, load_avg, machine  # noqa: E402
+
+LARGE = (2858, 0)
+RUNS = ROOT / "runs" / "photos"
+RECORD = ROOT / "results" / "photos" / "photos.json"
+
+
+def _log(msg: str) -> None:
+    print(f"[{time.strftime('%H:%M:%S')}] {msg}", flush=True)
+
+
+def link_roots(out: Path, roots: dict[str, Path]) -> Path:
+    """One R2N2-layout root listing the objects of ``roots`` ({prefix: root}) as ``<prefix><id>`` links."""
+    merged: dict[str, dict] = {}
+    for prefix, root in roots.items():
+        for e in json.loads((root / "ShapeNet.json").read_text()):
+            m = merged.setdefault(e["taxonomy_id"], {"taxonomy_id": e["taxonomy_id"],
+                                                     "taxonomy_name": e["taxonomy_name"],
+                                                     "train": [], "val": [], "test": []})
+            for split in ("train", "val", "test"):
+                for mid in e[split]:
+                    for kind in ("ShapeNetRendering", "ShapeNetVox32"):
+                        dst = out / kind / e["taxonomy_id"] / f"{prefix}{mid}"
+                        dst.parent.mkdir(parents=True, exist_ok=True)
+                        if not dst.exists():
+                            os.symlink(os.path.relpath(root / kind / e["taxonomy_id"] / mid, dst.parent), dst)
+                    m[split].append(f"{prefix}{mid}")
+    (out / "ShapeNet.json").write_text(json.dumps(list(merged.values()), indent=1) + "\n")
+    return out
+
+
+def cmd_data(args) -> int:
+    from volt3d.data.procedural.generate import DEFAULT, GeneratorConfig, first_indices, generate_objects
+
+    n, seed = LARGE
+    counts = {"train": args.train_per_category, "val": 10, "test": args.test_per_category}
+    indices = first_indices(n, seed, counts)
+    for name, config in (("data-r2n2", DEFAULT), ("data-photo", GeneratorConfig(cameras="photo"))):
+        _log(f"{sum(map(len, indices.values()))} objects -> {RUNS / name}")
+        generate_objects(RUNS / name, indices, seed, config, per_category=n, workers=args.workers)
+    link_roots(RUNS / "data-both", {"p-": RUNS / "data-photo", "": RUNS / "data-r2n2"})
+    _log("done")
+    return 0
+
+
+def cmd_segmenter(args) -> int:
+    from volt3d.segment import SHIPPED
+    from volt3d.segment_train import train
+
+    out = Path(args.out or SHIPPED)
+    card = train([RUNS / "data-photo", RUNS / "data-r2n2"], out, steps=args.steps, minutes=args.minutes,
+                 workers=args.workers, lr=args.lr, seed=args.seed, init=args.init)
+    card.update(machine=machine(), load=load_avg(), command="python " + " ".join(sys.argv),
+                data=[os.path.relpath(r, ROOT) for r in (RUNS / "data-photo", RUNS / "data-r2n2")])
+    out.with_suffix(".json").write_text(json.dumps(card, indent=1) + "\n")
+    return 0
+
+
+def cmd_train(args) -> int:
+    from volt3d.engine import train
+    from volt3d.recipe import load_train_config
+
+    cfg = load_train_config(None, None, {
+        **BASE,
+        "model": "evolt",
+        "data_root": str(RUNS / "data-both"),
+        "out_dir": str(args.run),
+        "init_from": "evolt-small",
+        "lr": args.lr,  # a fine-tune of a converged model: a tenth of the recipe's 3e-4 ... 1e-4
+        "warmup_steps": 50,
+        "max_steps": args.steps,
+        "time_budget_minutes": args.minutes,
+        "epochs": 10_000,
+        "val_every": 10_000,
+        "val_every_steps": args.val_every,
+        "val_views": 8,
+        "log_every": 50,
+    })
+    train(cfg, resume=True, command="python " + " ".join(sys.argv))
+    return 0
+
+
+REAL = ROOT.parent / "shared" / "data" / "shapenet-r2n2-real"  # scored only: never trained on or chosen with
+
+
+def _record() -> dict:
+    return json.loads(RECORD.read_text()) if RECORD.is_file() else {}
+
+
+def _save(record: dict) -> None:
+    RECORD.parent.mkdir(parents=True, exist_ok=True)
+    RECORD.write_text(json.dumps(record, indent=1) + "\n")
+
+
+def _protocol(ckpt: str, data: Path, out: Path, views: tuple[int, ...]) -> dict:
+    from volt3d.evaluation import evaluate
+
+    r = evaluate(ckpt, data, views=views, out=out, progress=False, fscore_max_objects=260)
+    return {"threshold": r["threshold"],
+            "views": {v: {"n": x["n"], "iou": x["iou"], "fscore": x["fscore"]}
+                      for v, x in r["per_view"].items()}}
+
+
+def cmd_report(args) -> int:
+    """Every figure is kept in the record as it is made, so an interrupted report resumes."""
+    from volt3d.inference import load
+    from volt3d.paper.priors import prior_baselines
+    from volt3d.photos import photo_split_objects, real_set_objects
+
+    record = _record()
+    record.update(machine=machine(), command="python " + " ".join(sys.argv))
+    models = {"shipped evolt-small": "evolt-small", "retrained": str(args.run / "checkpoints" / "best")}
+    for name, ckpt in models.items():
+        shown = ckpt if name.startswith("shipped") else os.path.relpath(ckpt, ROOT)
+        res = record.setdefault("models", {}).setdefault(name, {"checkpoint": shown})
+        jobs = {
+            "r2n2 protocol (v2 test)": lambda c=ckpt, n=name: _protocol(
+                c, RUNS / "data-r2n2", RUNS / "eval" / n.replace(" ", "-") / "r2n2", (1, 3, 24)),
+            "real objects, clean renders": lambda c=ckpt, n=name: _protocol(
+                c, REAL, RUNS / "eval" / n.replace(" ", "-") / "real", (1, 3, 24)),
+            "real objects on real photographs": lambda c=ckpt: _scored(
+                load(c), real_set_objects(args.set, REAL)),
+            "procedural photo split": lambda c=ckpt: _scored(load(c), photo_split_objects(
+                RUNS / "data-photo", RUNS / "data-r2n2", views=24, per_category=args.per_category)),
+        }
+        for job, run in jobs.items():
+            if job not in res:
+                _log(f"{name}: {job} (load {load_avg()})")
+                res[job] = run()
+                _save(record)
+    if "priors" not in record:
+        pri = {"v2 test": prior_baselines(RUNS / "data-r2n2"),
+               "real objects": prior_baselines(RUNS / "data-r2n2", eval_root=REAL)}
+        record["priors"] = {k: {p: v[p]["iou"] for p in ("global", "category")} for k, v in pri.items()}
+        _save(record)
+    print("\n".join(tables(record)))
+    return 0
+
+
+DOC = ROOT / "docs" / "photos.md"
+PHOTO_JOBS = ("real objects on real photographs", "procedural photo split")
+
+
+def _f(x: float) -> str:
+    return f"{x:.3f}"
+
+
+def tables(record: dict) -> list[str]:
+    """The figure tables of docs/photos.md, from the record."""
+    models, pri = record["models"], record["priors"]
+    lines = ["| model | set | objects | IoU, photos | IoU, same views clean | photos / clean | "
+             "F-Score, photos / clean | mask IoU | views flagged unsure | refused |",
+             "|---|---|---|---|---|---|---|---|---|---|"]
+    for name, m in models.items():
+        for job in PHOTO_JOBS:
+            if job in m:
+                s = m[job]["summary"]
+                cells = [name, job, s["objects"], _f(s["iou_photo"]), _f(s["iou_clean"]),
+                         _f(s["photo_over_clean"]), f"{_f(s['fscore_photo'])} / {_f(s['fscore_clean'])}",
+                         _f(s["mask_iou"]), s["unsure_views"], s["refused"]]
+                lines.append("| " + " | ".join(map(str, cells)) + " |")
+    lines += ["", "The R2N2 protocol (`volt3d evaluate`: threshold chosen on val, the first M views of each "
+              "test object), IoU / F-Score@1 %:", "",
+              "| model | set | 1 view | 3 views | 24 views | category mean shape | global mean shape |",
+              "|---|---|---|---|---|---|---|"]
+    for name, m in models.items():
+        for job, prior in (("r2n2 protocol (v2 test)", "v2 test"),
+                           ("real objects, clean renders", "real objects")):
+            if job in m:
+                v = m[job]["views"]
+                cells = " | ".join(f"{_f(v[k]['iou'])} / {_f(v[k]['fscore'])}" for k in ("1", "3", "24"))
+                lines.append(f"| {name} | {job} ({v['24']['n']}) | {cells} | {_f(pri[prior]['category'])} | "
+                             f"{_f(pri[prior]['global'])} |")
+    return lines
+
+
+def _scored(reconstructor, objects) -> dict:
+    from volt3d.photos import score_objects, summary
+
+    rows = score_objects(reconstructor, objects)
+    return {"summary": summary(rows), "objects": rows}
+
+
+def cmd_masks(args) -> int:
+    """Mask IoU of the border matting, the segmenter and ``auto_mask`` (the two combined) on procedural val
+    objects on plain backgrounds and in clutter (256² JPEGs): what the rule of :mod:`volt3d.masking` rests
+    on."""
+    import numpy as np
+
+    from volt3d import masking, segment
+    from volt3d.data.procedural import clutter
+    from volt3d.images import estimate_mask
+    from volt3d.segment_train import _plain, _rgba, view_files
+
+    seg = segment.load(args.segmenter) if args.segmenter else segment.shipped()
+    files = view_files([RUNS / "data-photo", RUNS / "data-r2n2"], "val")
+    rng = np.random.default_rng(args.seed)
+
+    def iou(a, b) -> float:
+        return float(((a > 0.5) & (b > 0.5)).sum() / max(((a > 0.5) | (b > 0.5)).sum(), 1))
+
+    out = {}
+    for kind in ("plain", "clutter"):
+        r = {"border matting": [], "segmenter": [], "auto_mask": []}
+        used_border = 0
+        for _ in range(args.images):
+            obj, *others = (_rgba(files[int(rng.integers(len(files)))]) for _ in range(3))
+            rgb, cover = _plain(obj, rng, 256) if kind == "plain" else clutter.compose(obj, rng, 256, others)
+            rgb = clutter.jpeg(rgb, 90)
+            r["border matting"].append(iou(estimate_mask(rgb).alpha, cover))
+            r["segmenter"].append(iou(seg(rgb)[0], cover))
+            alpha, _, _, source, _ = masking.auto_mask(rgb, "x", seg)
+            r["auto_mask"].append(iou(alpha, cover))
+            used_border += source == "estimated"
+        out[kind] = {k: round(float(np.mean(v)), 4) for k, v in r.items()}
+        out[kind]["auto_mask used the border"] = used_border
+    record = _record()
+    record["mask rule"] = {"images": args.images, "seed": args.seed, "load": load_avg(), **out}
+    _save(record)
+    print(json.dumps(out, indent=1))
+    return 0
+
+
+SHIPPED_NAME = "evolt-small-photo"
+
+
+def cmd_ship(args) -> int:
+    """Copy the retrained model's best checkpoint into the package as ``evolt-small-photo`` (weights as
+    trained, fp32; the meta with where it came from), and the segmenter as ``segmenter``."""
+    import shutil
+
+    from volt3d.checkpoint import PRETRAINED_DIR
+
+    best = args.run / "checkpoints" / "best"
+    meta = json.loads((best / "meta.json").read_text())
+    record = _record()
+    meta["config"].update(data_root="DATA", out_dir=f"runs/photos/{SHIPPED_NAME}")
+    split = json.loads((RUNS / "data-both" / "ShapeNet.json").read_text())
+    cfg = meta["config"]
+    meta["pretrained"] = {
+        "name": SHIPPED_NAME,
+        "data": {"command": "python experiments/photos.py data", "per_category": LARGE[0], "seed": LARGE[1],
+                 "generator": {"shapes": "v2", "materials": "v2"}, "cameras": ["r2n2", "photo"],
+                 "split": {k: sum(len(e[k]) for e in split) for k in ("train", "val", "test")}},
+        "started_from": {"name": "evolt-small", "step": 15000},
+        "recipe": {"model": "evolt", "lr": cfg["lr"], "warmup_steps": cfg["warmup_steps"]},
+        "step": meta["step"],
+        "evaluations": record.get("models", {}).get("retrained", {}),
+        "priors": record.get("priors", {}),
+    }
+    for e in meta["pretrained"]["evaluations"].values():
+        if isinstance(e, dict):
+            e.pop("objects", None)
+    shutil.copyfile(best / "model.safetensors", PRETRAINED_DIR / f"{SHIPPED_NAME}.safetensors")
+    (PRETRAINED_DIR / f"{SHIPPED_NAME}.json").write_text(json.dumps(meta, indent=1) + "\n")
+    _log(f"shipped {best} as {SHIPPED_NAME}")
+    if args.segmenter is not None:
+        from volt3d.segment import SHIPPED
+
+        card = json.loads(args.segmenter.with_suffix(".json").read_text())
+        card["data"] = ["python experiments/photos.py data: runs/photos/data-photo, runs/photos/data-r2n2"]
+        shutil.copyfile(args.segmenter, SHIPPED)
+        SHIPPED.with_suffix(".json").write_text(json.dumps(card, indent=1) + "\n")
+        _log(f"shipped {args.segmenter} as {SHIPPED}")
+    return 0
+
+
+def main(argv: list[str] | None = None) -> int:
+    p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    sub = p.add_subparsers(dest="cmd", required=True)
+    d = sub.add_parser("data")
+    d.add_argument("--train-per-category", type=int, default=200)
+    d.add_argument("--test-per-category", type=int, default=20)
+    d.add_argument("--workers", type=int, default=2)
+    d.set_defaults(func=cmd_data)
+    s = sub.add_parser("segmenter")
+    s.add_argument("--out", default=None)
+    s.add_argument("--steps", type=int, default=4000)
+    s.add_argument("--minutes", type=float, default=None)
+    s.add_argument("--workers", type=int, default=1)
+    s.add_argument("--lr", type=float, default=2e-3)
+    s.add_argument("--seed", type=int, default=0)
+    s.add_argument("--init", type=Path, default=None, help="continue from these segmenter weights")
+    s.set_defaults(func=cmd_segmenter)
+    t = sub.add_parser("train")
+    t.add_argument("--run", type=Path, default=RUNS / "evolt-small-photo")
+    t.add_argument("--steps", type=int, default=3000)
+    t.add_argument("--minutes", type=float, default=None)
+    t.add_argument("--lr", type=float, default=1e-4)
+    t.add_argument("--val-every", type=int, default=500)
+    t.set_defaults(func=cmd_train)
+    r = sub.add_parser("report")
+    r.add_argument("--run", type=Path, default=RUNS / "evolt-small-photo")
+    r.add_argument("--set", type=Path, default=RUNS / "real-on-photos",
+                   help="made by `volt3d photos make-real --out runs/photos/real-on-photos`")
+    r.add_argument("--per-category", type=int, default=10, help="photo-split test objects per category")
+    r.set_defaults(func=cmd_report)
+    mk = sub.add_parser("masks")
+    mk.add_argument("--segmenter", type=Path, default=None)
+    mk.add_argument("--images", type=int, default=80)
+    mk.add_argument("--seed", type=int, default=123)
+    mk.set_defaults(func=cmd_masks)
+    sh = sub.add_parser("ship")
+    sh.add_argument("--run", type=Path, default=RUNS / "evolt-small-photo")
+    sh.add_argument("--segmenter", type=Path, default=None, help="also ship these segmenter weights")
+    sh.set_defaults(func=cmd_ship)
+    a = p.parse_args(argv)
+    return a.func(a)
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

@@ -1,0 +1,173 @@
+"""Foreground segmentation of photos without a download: a small U-Net shipped in the package.
+
+A photo given to ``volt3d reconstruct`` with neither alpha nor mask has to be cut out before it looks
+like an R2N2 render. The border-colour matting of :func:`volt3d.images.estimate_mask` works on plain
+backgrounds only; :class:`Segmenter` finds the object in clutter. It was trained here on procedural
+objects composited into procedural scenes (:mod:`volt3d.data.procedural.clutter`, training in
+:mod:`volt3d.segment_train`), never on a photograph; its figures are in ``docs/segmenter.md``.
+
+The network (:class:`SegNet`) is a U-Net of five stride-2 stages (16–96 channels, batch norm, ReLU):
+it reads the image with its longest side at ``SIDE`` px (both sides rounded to multiples of 32) and
+returns logits at half that resolution, resized bilinearly.
+
+Confidence (:func:`confidence`): the share of the predicted object that is not in the unsure band
+(0.2 < p < 0.8), times the share of it in its largest connected part, times the share of its outline
+that does not run along the image border. Below ``MIN_CONFIDENCE`` the tool says the mask is unsure.
+"""
+
+from __future__ import annotations
+
+import json
+from functools import lru_cache
+from pathlib import Path
+
+import numpy as np
+import torch
+import torch.nn.functional as F
+from scipy import ndimage
+from torch import nn
+
+SIDE = 192
+WIDTHS = (16, 32, 48, 64, 96)
+SHIPPED = Path(__file__).resolve().parent / "pretrained" / "segmenter.safetensors"
+MIN_CONFIDENCE = 0.6
+MEAN, STD = (0.485, 0.456, 0.406), (0.229, 0.224, 0.225)
+
+
+def _block(cin: int, cout: int, stride: int = 1, dilation: int = 1) -> nn.Sequential:
+    return nn.Sequential(
+        nn.Conv2d(cin, cout, 3, stride, padding=dilation, dilation=dilation, bias=False),
+        nn.BatchNorm2d(cout), nn.ReLU(inplace=True),
+        nn.Conv2d(cout, cout, 3, padding=dilation, dilation=dilation, bias=False),
+        nn.BatchNorm2d(cout), nn.ReLU(inplace=True),
+    )
+
+
+class SegNet(nn.Module):
+    """U-Net: encoder stages at 1/2 … 1/32 of the input (two 3×3 convolutions each, the first of stride
+    2), a dilated context block, decoder stages with skip connections back to 1/2 (one 3×3 convolution
+    each), logits at 1/2 resolution resized bilinearly to the input's."""
+
+    def __init__(self, widths: tuple[int, ...] = WIDTHS):
+        super().__init__()
+        self.widths = tuple(widths)
+        chans = (3, *widths)
+        self.down = nn.ModuleList(_block(chans[i], chans[i + 1], stride=2) for i in range(len(widths)))
+        self.context = _block(widths[-1], widths[-1], dilation=2)
+        self.up = nn.ModuleList(
+            nn.Sequential(nn.Conv2d(widths[i + 1] + widths[i], widths[i], 3, padding=1, bias=False),
+                          nn.BatchNorm2d(widths[i]), nn.ReLU(inplace=True))
+            for i in range(len(widths) - 1))
+        self.head = nn.Conv2d(widths[0], 1, 3, padding=1)
+
+    def forward(self, x: torch.Tensor) -> torch.Tensor:
+        """x: (B, 3, H, W) normalised, H and W multiples of 32 → logits (B, 1, H, W)."""
+        skips, h = [], x
+        for stage in self.down:
+            h = stage(h)
+            skips.append(h)
+        h = self.context(h)
+        for i in range(len(self.up) - 1, -1, -1):
+            h = F.interpolate(h, size=skips[i].shape[-2:], mode="bilinear", align_corners=False)
+            h = self.up[i](torch.cat([h, skips[i]], 1))
+        return F.interpolate(self.head(h), size=x.shape[-2:], mode="bilinear", align_corners=False)
+
+
+def normalise(rgb: torch.Tensor) -> torch.Tensor:
+    """uint8 (B, H, W, 3) → float (B, 3, H, W), ImageNet mean and spread."""
+    x = rgb.permute(0, 3, 1, 2).float() / 255.0
+    mean = torch.tensor(MEAN, device=x.device).view(1, 3, 1, 1)
+    return (x - mean) / torch.tensor(STD, device=x.device).view(1, 3, 1, 1)
+
+
+def confidence(prob: np.ndarray) -> tuple[float, str]:
+    """How sure a probability map (H, W) is of its object, in [0, 1], and why when it is not."""
+    core = prob >= 0.5
+    n = int(core.sum())
+    if n == 0:
+        return 0.0, "no object found"
+    sharp = 1.0 - min(1.0, float(((prob > 0.2) & (prob < 0.8)).sum()) / n)
+    labels, count = ndimage.label(core)
+    largest = float(np.bincount(labels.ravel())[1:].max()) / n if count else 0.0
+    edge = core ^ ndimage.binary_erosion(core)
+    rim = np.zeros_like(core)
+    rim[0, :] = rim[-1, :] = rim[:, 0] = rim[:, -1] = True
+    inside = 1.0 - float((edge & rim).sum()) / max(int(edge.sum()), 1)
+    score = sharp * largest * inside
+    reasons = [f"{100 * (1 - sharp):.0f} % of the object is unsure" if sharp < 0.85 else "",
+               f"the object is in {count} pieces" if largest < 0.9 else "",
+               f"{100 * (1 - inside):.0f} % of its outline is on the image border" if inside < 0.9 else ""]
+    return score, "; ".join(r for r in reasons if r) or "sharp, in one piece, inside the frame"
+
+
+def clean(prob: np.ndarray) -> np.ndarray:
+    """Keep the largest connected part of the object (and parts at least a fifth of it); holes stay."""
+    labels, count = ndimage.label(prob >= 0.5)
+    if count <= 1:
+        return prob
+    sizes = np.bincount(labels.ravel())
+    sizes[0] = 0
+    keep = sizes >= 0.2 * sizes.max()
+    keep[0] = False
+    near = ndimage.binary_dilation(keep[labels], iterations=2)
+    return np.where(near, prob, 0.0).astype(np.float32)
+
+
+class Segmenter:
+    """``Segmenter()(rgb)`` → (alpha float32 (H, W) in [0, 1], confidence, reason) for an RGB uint8 image."""
+
+    def __init__(self, net: SegNet, side: int = SIDE):
+        self.net = net.eval()
+        self.side = int(side)
+
+    @torch.inference_mode()
+    def probabilities(self, rgb: np.ndarray) -> np.ndarray:
+        """Object probabilities (h, w) at the network's resolution: the image's longest side ``side``,
+        both sides rounded to multiples of 32."""
+        h, w = rgb.shape[:2]
+        k = self.side / max(h, w)
+        sh, sw = max(32, round(h * k / 32) * 32), max(32, round(w * k / 32) * 32)
+        x = torch.from_numpy(np.array(rgb, dtype=np.uint8, copy=True))[None]
+        x = F.interpolate(normalise(x), size=(sh, sw), mode="bilinear", antialias=True, align_corners=False)
+        return torch.sigmoid(self.net(x))[0, 0].numpy()
+
+    def __call__(self, rgb: np.ndarray) -> tuple[np.ndarray, float, str]:
+        """(alpha float32 (H, W) in [0, 1], confidence, reason) of an RGB uint8 image (H, W, 3): cleaned
+        and judged at the network's resolution, then resized to the image's."""
+        small = clean(self.probabilities(rgb))
+        score, reason = confidence(small)
+        alpha = F.interpolate(torch.from_numpy(small)[None, None], size=rgb.shape[:2], mode="bilinear",
+                              align_corners=False)[0, 0].numpy()
+        return alpha, score, reason
+
+
+def save(net: SegNet, path: str | Path, card: dict) -> None:
+    """Weights as safetensors (fp16: half the size, the same masks) and ``card`` as the JSON beside it."""
+    from safetensors.torch import save_file
+
+    path = Path(path)
+    state = net.state_dict()
+    tensors = {k: (v.half() if v.is_floating_point() else v).contiguous() for k, v in state.items()}
+    save_file(tensors, str(path), metadata={"widths": json.dumps(list(net.widths))})
+    path.with_suffix(".json").write_text(json.dumps(card, indent=1) + "\n")
+
+
+def load(path: str | Path = SHIPPED) -> Segmenter:
+    """A :class:`Segmenter` from a safetensors file written by :func:`save` (default: the shipped one)."""
+    from safetensors import safe_open
+
+    path = Path(path)
+    if not path.is_file():
+        raise FileNotFoundError(f"{path}: no segmenter weights there")
+    with safe_open(str(path), "pt") as f:
+        widths = tuple(json.loads(f.metadata()["widths"]))
+        state = {k: f.get_tensor(k) for k in f.keys()}  # noqa: SIM118 (safe_open has no iteration)
+    net = SegNet(widths)
+    net.load_state_dict({k: v.float() if v.is_floating_point() else v for k, v in state.items()})
+    return Segmenter(net)
+
+
+@lru_cache(maxsize=1)
+def shipped() -> Segmenter | None:
+    """The shipped segmenter, loaded once; None if the package has none (then the border matting is used)."""
+    return load(SHIPPED) if SHIPPED.is_file() else None

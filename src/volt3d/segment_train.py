@@ -1,0 +1,186 @@
+"""Training the shipped segmenter (:mod:`volt3d.segment`) on procedural objects in procedural clutter.
+
+    python -m volt3d.segment_train --data ROOT [ROOT ...] --out FILE.safetensors --steps 3000
+
+Each sample is one view of a training object of the roots (``rendering/NN.png``, RGBA) placed by
+:func:`volt3d.data.procedural.clutter.compose` into a random scene with two other objects' views as
+clutter; a share ``PLAIN`` of samples get a plain background instead (a colour, a gradient, noise),
+so that the segmenter also cuts out objects on plain backgrounds. Then a horizontal flip and a JPEG
+round trip. The target is the object's coverage. Validation: ``VAL_SAMPLES`` fixed composites of the
+roots' val objects, mask IoU at 0.5; the best of the validations is saved. No photograph is used.
+
+Loss: BCE + soft Dice. AdamW, linear warm-up then cosine decay, batch ``--batch`` at ``SIDE``².
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import time
+from pathlib import Path
+
+import numpy as np
+import torch
+import torch.nn.functional as F
+from PIL import Image
+
+from volt3d.data.procedural import clutter
+from volt3d.data.r2n2 import load_split
+from volt3d.segment import SIDE, SegNet, load, normalise, save
+
+PLAIN = 0.15
+VAL_SAMPLES = 256
+
+
+def view_files(roots: list[Path], split: str) -> list[Path]:
+    """The render files of every ``split`` object of ``roots`` (R2N2 layout)."""
+    files: list[Path] = []
+    for root in roots:
+        for entry in load_split(root / "ShapeNet.json"):
+            for mid in entry[split]:
+                folder = root / "ShapeNetRendering" / entry["taxonomy_id"] / mid / "rendering"
+                files += sorted(folder.glob("*.png"))
+    if not files:
+        raise ValueError(f"no {split} renders under {', '.join(map(str, roots))}")
+    return files
+
+
+def _rgba(path: Path) -> np.ndarray:
+    return np.asarray(Image.open(path).convert("RGBA"))
+
+
+def _plain(rgba: np.ndarray, rng: np.random.Generator, side: int) -> tuple[np.ndarray, np.ndarray]:
+    """The object on a plain background: one colour, a soft gradient and a little noise."""
+    canvas = np.zeros((side, side, 3), np.float32)
+    obj = clutter.scaled(rgba, rng.uniform(*clutter.FILL) * side)
+    top, left = (int(rng.uniform(0, side - s + 1)) for s in obj.shape[:2])
+    base = rng.uniform(0.3, 1.0, 3) if rng.random() < 0.5 else np.full(3, rng.uniform(0.5, 1.0))
+    ramp = np.linspace(-1, 1, side)[:, None, None] * rng.uniform(-0.08, 0.08)
+    canvas[:] = base + ramp + rng.normal(0, 0.01, canvas.shape)
+    full = clutter.paste(canvas, obj, top, left)
+    return (np.clip(canvas, 0, 1) * 255 + 0.5).astype(np.uint8), full
+
+
+def sample(files: list[Path], rng: np.random.Generator, side: int = SIDE) -> tuple[np.ndarray, np.ndarray]:
+    """One training composite: (rgb uint8 (side, side, 3), coverage float32 (side, side))."""
+    pick = rng.choice(len(files), 3, replace=False)
+    obj, *others = (_rgba(files[int(i)]) for i in pick)
+    if rng.random() < PLAIN:
+        rgb, cover = _plain(obj, rng, side)
+    else:
+        rgb, cover = clutter.compose(obj, rng, side, others)
+    if rng.random() < 0.5:
+        rgb, cover = rgb[:, ::-1], cover[:, ::-1]
+    if rng.random() < 0.7:
+        rgb = clutter.jpeg(np.ascontiguousarray(rgb), int(rng.integers(50, 96)))
+    return np.ascontiguousarray(rgb), np.ascontiguousarray(cover)
+
+
+class Composites(torch.utils.data.IterableDataset):
+    """An endless stream of batches of :func:`sample`, seeded per worker."""
+
+    def __init__(self, files: list[Path], batch: int, seed: int):
+        self.files, self.batch, self.seed = files, batch, seed
+
+    def __iter__(self):
+        info = torch.utils.data.get_worker_info()
+        rng = np.random.default_rng([self.seed, info.id if info else 0])
+        while True:
+            pairs = [sample(self.files, rng) for _ in range(self.batch)]
+            yield (torch.from_numpy(np.stack([p[0] for p in pairs])),
+                   torch.from_numpy(np.stack([p[1] for p in pairs])))
+
+
+def _card(init: Path | None) -> dict | None:
+    return json.loads(Path(init).with_suffix(".json").read_text()) if init is not None else None
+
+
+def loss_fn(logits: torch.Tensor, target: torch.Tensor) -> torch.Tensor:
+    """BCE + soft Dice of logits (B, 1, H, W) against coverage (B, H, W)."""
+    target = target[:, None]
+    bce = F.binary_cross_entropy_with_logits(logits, target)
+    p = torch.sigmoid(logits)
+    dice = 1 - (2 * (p * target).sum((1, 2, 3)) + 1) / (p.sum((1, 2, 3)) + target.sum((1, 2, 3)) + 1)
+    return bce + dice.mean()
+
+
+@torch.inference_mode()
+def mask_iou(net: SegNet, rgb: torch.Tensor, cover: torch.Tensor, batch: int = 32) -> np.ndarray:
+    """Per-image IoU of (sigmoid > 0.5) against (coverage > 0.5)."""
+    net.eval()
+    out = []
+    for i in range(0, len(rgb), batch):
+        pred = net(normalise(rgb[i:i + batch]))[:, 0] > 0
+        truth = cover[i:i + batch] > 0.5
+        inter, union = (pred & truth).sum((1, 2)), (pred | truth).sum((1, 2))
+        out.append((inter.float() / union.clamp(min=1).float()).numpy())
+    net.train()
+    return np.concatenate(out)
+
+
+def train(roots: list[Path], out: Path, *, steps: int, batch: int = 16, lr: float = 2e-3, seed: int = 0,
+          workers: int = 1, minutes: float | None = None, val_every: int = 250,
+          val_samples: int = VAL_SAMPLES, init: Path | None = None) -> dict:
+    """Train a :class:`SegNet` (from the weights of ``init`` if given); save the best validation's weights
+    to ``out``; returns its card (with ``init``'s card as ``started_from``)."""
+    torch.manual_seed(seed)
+    train_files, val_files = view_files(roots, "train"), view_files(roots, "val")
+    rng = np.random.default_rng([seed, 99])
+    val = [sample(val_files, rng) for _ in range(val_samples)]
+    val_rgb = torch.from_numpy(np.stack([v[0] for v in val]))
+    val_cover = torch.from_numpy(np.stack([v[1] for v in val]))
+    net = load(init).net.train() if init is not None else SegNet()
+    opt = torch.optim.AdamW(net.parameters(), lr=lr, weight_decay=1e-4)
+    loader = torch.utils.data.DataLoader(Composites(train_files, batch, seed), batch_size=None,
+                                         num_workers=workers, persistent_workers=workers > 0)
+    best, curve, start = -1.0, [], time.time()
+    for step, (rgb, cover) in enumerate(loader, 1):
+        frac = (time.time() - start) / (minutes * 60) if minutes else 0.0
+        progress = max(step / steps, frac)
+        for g in opt.param_groups:
+            g["lr"] = lr * min(1.0, step / 100) * 0.5 * (1 + math.cos(math.pi * min(progress, 1.0)))
+        loss = loss_fn(net(normalise(rgb)), cover)
+        opt.zero_grad(set_to_none=True)
+        loss.backward()
+        opt.step()
+        done = step >= steps or progress >= 1.0
+        if step % val_every == 0 or done:
+            iou = float(mask_iou(net, val_rgb, val_cover).mean())
+            curve.append({"step": step, "minutes": round((time.time() - start) / 60, 2),
+                          "loss": round(loss.item(), 4), "val_mask_iou": round(iou, 4)})
+            print(json.dumps(curve[-1]), flush=True)
+            if iou > best:
+                best = iou
+                card = {"format": "volt3d-segmenter", "side": SIDE, "widths": list(net.widths),
+                        "parameters": sum(p.numel() for p in net.parameters()), "step": step,
+                        "val_mask_iou": round(iou, 4), "val_samples": val_samples, "batch": batch, "lr": lr,
+                        "seed": seed, "data": [str(r) for r in roots], "curve": curve,
+                        "started_from": _card(init)}
+                save(net, out, card)
+        if done:
+            break
+    card["curve"] = curve
+    out.with_suffix(".json").write_text(json.dumps(card, indent=1) + "\n")
+    return card
+
+
+def main(argv: list[str] | None = None) -> int:
+    p = argparse.ArgumentParser(prog="python -m volt3d.segment_train", description=__doc__.split("\n\n")[0])
+    p.add_argument("--data", nargs="+", type=Path, required=True, help="generated dataset roots")
+    p.add_argument("--out", type=Path, required=True, help="the .safetensors file to write (and its .json)")
+    p.add_argument("--steps", type=int, default=3000)
+    p.add_argument("--minutes", type=float, default=None, help="stop (on the cosine's end) after this long")
+    p.add_argument("--batch", type=int, default=16)
+    p.add_argument("--lr", type=float, default=2e-3)
+    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--workers", type=int, default=1)
+    p.add_argument("--init", type=Path, default=None, help="start from these segmenter weights")
+    a = p.parse_args(argv)
+    train(a.data, a.out, steps=a.steps, batch=a.batch, lr=a.lr, seed=a.seed, workers=a.workers,
+          minutes=a.minutes, init=a.init)
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

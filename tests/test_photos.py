@@ -1,0 +1,237 @@
+"""Photos: procedural clutter, photo cameras and the photo split, the segmenter, the automatic mask, and the
+evaluation sets of docs/photos.md."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import numpy as np
+import pytest
+import torch
+from PIL import Image
+
+from volt3d import masking, photos, segment
+from volt3d.data.binvox import read_binvox
+from volt3d.data.camera import silhouette_iou, voxel_silhouette
+from volt3d.data.procedural import clutter, photo
+from volt3d.data.procedural import generate as gen
+from volt3d.data.procedural.render import Renderer, render_shape
+from volt3d.data.procedural.shapes import build_shape
+from volt3d.data.procedural.voxelize import voxelize
+from volt3d.images import ImageError, frame_object, prepare_image
+
+
+def _render(sample_root: Path, view: int = 0) -> np.ndarray:
+    folder = next((sample_root / "ShapeNetRendering").glob("*/*/rendering"))
+    return np.asarray(Image.open(folder / f"{view:02d}.png").convert("RGBA"))
+
+
+def test_compose_places_the_object_about_half_the_frame_and_returns_its_coverage(sample_root):
+    rgba = _render(sample_root)
+    rng = np.random.default_rng(0)
+    for _ in range(6):
+        rgb, cover = clutter.compose(rgba, rng, 160, [rgba], fill=(0.4, 0.6))
+        assert rgb.shape == (160, 160, 3) and rgb.dtype == np.uint8 and cover.shape == (160, 160)
+        ys, xs = np.nonzero(cover > 0.5)
+        longest = max(np.ptp(ys), np.ptp(xs)) + 1
+        assert 0.35 * 160 <= longest <= 0.62 * 160
+        # the object's pixels are its own colours, not the scene's: covered pixels differ from an empty scene
+        assert cover.max() == pytest.approx(1.0, abs=0.01) and 0 < (cover > 0.5).mean() < 0.5
+
+
+def test_compose_is_reproducible_from_its_generator(sample_root):
+    rgba = _render(sample_root)
+    a = clutter.compose(rgba, np.random.default_rng(7), 128)
+    b = clutter.compose(rgba, np.random.default_rng(7), 128)
+    assert np.array_equal(a[0], b[0]) and np.array_equal(a[1], b[1])
+
+
+def test_photo_cameras_span_the_elevations_and_lenses_and_keep_the_object_in_frame():
+    rows = photo.sample_photo_views(np.random.default_rng(0), 500)
+    el, fov = rows[:, 1], rows[:, 4]
+    assert el.min() < 5 and el.max() > 55 and (el >= 0).all() and (el < 60).all()
+    assert set(np.unique(fov)) <= set(range(25, 66)) and fov.min() < 30 and fov.max() > 60
+    reach = rows[:, 3] * 1.75 * np.tan(np.deg2rad(rows[:, 4]) / 2)
+    assert reach.min() >= 0.55 - 1e-9 and reach.max() < 0.85
+
+
+def test_a_photo_camera_render_lines_up_with_the_voxels():
+    """The lens of the metadata's fov column is the one rendered: the voxel silhouette matches the render."""
+    shape = build_shape("03001627", np.random.default_rng(3), "v2", "v2", np.random.default_rng(4))
+    occupancy, scale, _ = voxelize(shape)
+    rows = np.array([[30.0, 5.0, 0, 0.9, 60.0], [200.0, 50.0, 0, 2.0, 28.0]])
+    renderer = Renderer()
+    try:
+        images = render_shape(renderer, shape, [photo.photo_camera(r) for r in rows])
+    finally:
+        renderer.release()
+    for row, image in zip(rows, images, strict=True):
+        sil = voxel_silhouette(occupancy, scale, photo.photo_camera(row))
+        assert silhouette_iou(sil, image[..., 3] > 127) > 0.75
+
+
+def test_the_photo_split_writes_framed_renders_and_photos_for_val_and_test_objects_only(tmp_path):
+    root = gen.generate_dataset(tmp_path / "p", per_category=5, seed=1, categories=["car"], progress=False,
+                                config=gen.GeneratorConfig(cameras="photo"))
+    meta = json.loads((root / "generator.json").read_text())
+    assert meta["cameras"] == "photo" and gen.read_generator(root).cameras == "photo"
+    split = json.loads((root / "ShapeNet.json").read_text())[0]
+    for part in ("train", "val", "test"):
+        for mid in split[part]:
+            folder = root / "ShapeNetRendering" / "02958343" / mid
+            view = np.asarray(Image.open(folder / "rendering" / "00.png"))
+            ys, xs = np.nonzero(view[..., 3] > 127)
+            assert max(np.ptp(ys), np.ptp(xs)) + 1 == pytest.approx(93, abs=2)  # framed as reconstruct frames
+            assert (folder / "photos").is_dir() == (part != "train")
+    mid = split["test"][0]
+    folder = root / "ShapeNetRendering" / "02958343" / mid / "photos"
+    jpg = Image.open(folder / "05.jpg")
+    assert jpg.mode == "RGB" and jpg.size == (photo.PHOTO_SIZE, photo.PHOTO_SIZE)
+    mask = np.asarray(Image.open(folder / "05_mask.png")) > 127
+    assert 0.05 < mask.mean() < 0.5
+    read_binvox(root / "ShapeNetVox32" / "02958343" / mid / "model.binvox")
+    with pytest.raises(ValueError, match="cameras=photo"):
+        gen.generate_dataset(root, per_category=5, seed=1, categories=["car"], progress=False)
+
+
+def test_an_r2n2_root_records_no_cameras_so_its_generator_json_is_unchanged(tmp_path):
+    root = gen.generate_dataset(tmp_path / "r", per_category=1, seed=0, categories=["car"], progress=False)
+    assert json.loads((root / "generator.json").read_text()) == {
+        "generator": "volt3d.data.procedural", "shapes": "v2", "materials": "v2"}
+
+
+def test_frame_object_still_names_the_image_when_the_mask_is_empty():
+    with pytest.raises(ImageError, match="photo.jpg: no object"):
+        frame_object(np.zeros((20, 20, 4), np.uint8), name="photo.jpg")
+
+
+def test_segnet_is_fully_convolutional_and_survives_a_save_and_load(tmp_path):
+    torch.manual_seed(0)
+    net = segment.SegNet().eval()
+    x = torch.randn(1, 3, 96, 160)
+    with torch.no_grad():
+        y = net(x)
+    assert y.shape == (1, 1, 96, 160)
+    segment.save(net, tmp_path / "seg.safetensors", {"note": "test"})
+    back = segment.load(tmp_path / "seg.safetensors")
+    with torch.no_grad():
+        assert torch.allclose(back.net(x), y, atol=0.05)  # fp16 weights
+    assert json.loads((tmp_path / "seg.json").read_text()) == {"note": "test"}
+    assert (tmp_path / "seg.safetensors").stat().st_size < 10 * 2**20
+    alpha, conf, reason = back(np.zeros((50, 70, 3), np.uint8))
+    assert alpha.shape == (50, 70) and 0.0 <= conf <= 1.0 and reason
+
+
+def test_confidence_is_high_for_one_sharp_blob_and_low_for_fragments_or_blur():
+    sharp = np.zeros((64, 64), np.float32)
+    sharp[20:44, 16:48] = 1.0
+    assert segment.confidence(sharp)[0] > 0.9
+    pieces = np.zeros((64, 64), np.float32)
+    pieces[::8, ::8] = 1.0
+    score, reason = segment.confidence(pieces)
+    assert score < 0.3 and "pieces" in reason
+    blur = np.full((64, 64), 0.55, np.float32)
+    score, reason = segment.confidence(blur)
+    assert score < 0.3 and "unsure" in reason
+    assert segment.confidence(np.zeros((8, 8), np.float32)) == (0.0, "no object found")
+
+
+def test_clean_drops_small_fragments_and_keeps_the_object():
+    prob = np.zeros((64, 64), np.float32)
+    prob[10:40, 10:40] = 0.9
+    prob[55:58, 55:58] = 0.9
+    out = segment.clean(prob)
+    assert out[20, 20] == pytest.approx(0.9) and out[56, 56] == 0.0
+
+
+class _Fixed:
+    """A segmenter that returns a given mask."""
+
+    def __init__(self, alpha, conf=0.95):
+        self.alpha, self.conf = alpha, conf
+
+    def __call__(self, rgb):
+        return self.alpha, self.conf, "test"
+
+
+def _on_plain(rgba: np.ndarray, grey: int = 240) -> tuple[np.ndarray, np.ndarray]:
+    a = rgba[..., 3:].astype(np.float32) / 255
+    rgb = (rgba[..., :3] * a + grey * (1 - a)).astype(np.uint8)
+    return rgb, a[..., 0]
+
+
+def test_auto_mask_keeps_the_border_matting_on_a_plain_background(sample_root):
+    rgb, alpha = _on_plain(_render(sample_root))
+    wrong = np.zeros_like(alpha)
+    wrong[:10, :10] = 1.0  # a segmenter that is wrong is not asked: the plain background decides
+    got, background, conf, source, message = masking.auto_mask(rgb, "x.png", _Fixed(wrong))
+    assert source == "estimated" and message is None and conf >= masking.PLAIN_CONFIDENCE
+    assert background is not None and ((got > 0.5) == (alpha > 0.5)).mean() > 0.99
+
+
+def test_auto_mask_uses_the_segmenter_in_clutter_and_says_when_it_is_unsure(sample_root):
+    rgb, cover = clutter.compose(_render(sample_root), np.random.default_rng(1), 160)
+    got, background, conf, source, message = masking.auto_mask(rgb, "x.jpg", _Fixed(cover))
+    assert source == "segmented" and background is None and message is None and np.array_equal(got, cover)
+    *_, message = masking.auto_mask(rgb, "x.jpg", _Fixed(cover, conf=0.2))
+    assert message.startswith("x.jpg: the segmentation is unsure") and "--mask" in message
+    with pytest.raises(ImageError, match="x.jpg: no object found"):
+        masking.auto_mask(rgb, "x.jpg", _Fixed(np.zeros_like(cover)))
+
+
+def test_a_user_mask_wins_over_the_segmenter(sample_root, tmp_path):
+    rgb, cover = clutter.compose(_render(sample_root), np.random.default_rng(2), 160)
+    Image.fromarray(rgb).save(tmp_path / "p.jpg")
+    box = np.zeros((160, 160), np.uint8)
+    box[40:120, 40:120] = 255
+    Image.fromarray(box).save(tmp_path / "m.png")
+    view = prepare_image(tmp_path / "p.jpg", tmp_path / "m.png", segmenter=_Fixed(cover))
+    assert view.mask_source == "mask" and view.mask[80, 80] == 1.0 and view.mask[10, 10] == 0.0
+
+
+def test_the_real_photo_set_pastes_each_view_on_a_photograph(sample_root, tmp_path):
+    out = photos.make_real_set(sample_root, tmp_path / "set", views=1, seed=0)
+    manifest = json.loads((out / photos.MANIFEST).read_text())
+    assert len(manifest["objects"]) == 2
+    objects = photos.real_set_objects(out, sample_root)
+    for o in objects:
+        jpg = Image.open(o["photos"][0])
+        assert jpg.mode == "RGB"
+        mask = np.asarray(Image.open(o["masks"][0])) > 127
+        ys, xs = np.nonzero(mask)
+        assert 0.35 <= (max(np.ptp(ys), np.ptp(xs)) + 1) / jpg.size[0] <= 0.65
+    truth = objects[0]["masks"][0]
+    assert photos.mask_iou(np.asarray(Image.open(truth)) / 255.0, truth) == 1.0
+
+
+def test_score_objects_scores_photos_and_clean_views_and_a_refusal_scores_zero(sample_root, tmp_path):
+    from volt3d.inference import load
+
+    out = photos.make_real_set(sample_root, tmp_path / "set", views=1, seed=0)
+    objects = photos.real_set_objects(out, sample_root)
+    rec = load("evolt-small", device="cpu")
+    noise = tmp_path / "flat.jpg"
+    Image.fromarray(np.full((64, 64, 3), 128, np.uint8)).save(noise)
+    objects[1] = {**objects[1], "photos": [noise]}
+    rows = photos.score_objects(rec, objects)
+    assert 0.0 <= rows[0]["iou_photo"] <= 1.0 and rows[0]["iou_clean"] > 0.2
+    assert rows[1]["iou_photo"] == 0.0 and "flat.jpg" in rows[1]["error"]
+    s = photos.summary(rows)
+    assert s["objects"] == 2 and s["refused"] == 1
+
+
+def test_segment_train_writes_a_loadable_segmenter_with_its_curve(tmp_path):
+    from volt3d.segment_train import sample, train, view_files
+
+    root = gen.generate_dataset(tmp_path / "d", per_category=5, seed=2, categories=["chair"], progress=False)
+    files = view_files([root], "train")
+    assert len(files) == 3 * 24
+    rgb, cover = sample(files, np.random.default_rng(0))
+    assert rgb.shape == (segment.SIDE, segment.SIDE, 3) and cover.max() > 0.9
+    card = train([root], tmp_path / "seg.safetensors", steps=3, batch=2, workers=0, val_every=2,
+                 val_samples=4)
+    assert [c["step"] for c in card["curve"]] == [2, 3] and 0.0 <= card["val_mask_iou"] <= 1.0
+    assert json.loads((tmp_path / "seg.json").read_text())["curve"] == card["curve"]
+    alpha, conf, _ = segment.load(tmp_path / "seg.safetensors")(rgb)
+    assert alpha.shape == cover.shape
