@@ -115,6 +115,11 @@ def main() -> None:
     args = ap.parse_args()
     torch.set_num_threads(1)
     parent = Path(tempfile.mkdtemp(prefix="bench_store_"))
+    # Untimed: the store is built (2 processes) and its fresh pages written back first. Timed right after the
+    # build, the first row's worker ran 2-3x slower than the same row timed again (1.09 against 0.37 ms an
+    # object on the AMD EPYC of 2026-12-22): the row-to-row spread of the tables before this pass.
+    measure(args.root, parent, 128, False, 2)
+    os.sync()
     load0 = os.getloadavg()
     rows = [
         measure(args.root, parent, side, flip, args.repeats) for side in (128, 224) for flip in (False, True)
