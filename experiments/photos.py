@@ -225,8 +225,9 @@ def cmd_masks(args) -> int:
 
     from volt3d import masking, segment
     from volt3d.data.procedural import clutter
+    from volt3d.data.r2n2 import read_png_rgba
     from volt3d.images import estimate_mask
-    from volt3d.segment_train import _plain, _rgba, view_files
+    from volt3d.segment_train import plain_scene, view_files
 
     seg = segment.load(args.segmenter) if args.segmenter else segment.shipped()
     files = view_files([RUNS / "data-photo", RUNS / "data-r2n2"], "val")
@@ -240,8 +241,9 @@ def cmd_masks(args) -> int:
         r = {"border matting": [], "segmenter": [], "auto_mask": []}
         used_border = 0
         for _ in range(args.images):
-            obj, *others = (_rgba(files[int(rng.integers(len(files)))]) for _ in range(3))
-            rgb, cover = _plain(obj, rng, 256) if kind == "plain" else clutter.compose(obj, rng, 256, others)
+            obj, *others = (read_png_rgba(files[int(rng.integers(len(files)))]) for _ in range(3))
+            scene = plain_scene(obj, rng, 256) if kind == "plain" else clutter.compose(obj, rng, 256, others)
+            rgb, cover = scene
             rgb = clutter.jpeg(rgb, 90)
             r["border matting"].append(iou(estimate_mask(rgb).alpha, cover))
             r["segmenter"].append(iou(seg(rgb)[0], cover))

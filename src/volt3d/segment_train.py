@@ -23,10 +23,9 @@ from pathlib import Path
 import numpy as np
 import torch
 import torch.nn.functional as F
-from PIL import Image
 
 from volt3d.data.procedural import clutter
-from volt3d.data.r2n2 import load_split
+from volt3d.data.r2n2 import load_split, read_png_rgba
 from volt3d.segment import SIDE, SegNet, load, normalise, save
 
 PLAIN = 0.15
@@ -46,11 +45,7 @@ def view_files(roots: list[Path], split: str) -> list[Path]:
     return files
 
 
-def _rgba(path: Path) -> np.ndarray:
-    return np.asarray(Image.open(path).convert("RGBA"))
-
-
-def _plain(rgba: np.ndarray, rng: np.random.Generator, side: int) -> tuple[np.ndarray, np.ndarray]:
+def plain_scene(rgba: np.ndarray, rng: np.random.Generator, side: int) -> tuple[np.ndarray, np.ndarray]:
     """The object on a plain background: one colour, a soft gradient and a little noise."""
     canvas = np.zeros((side, side, 3), np.float32)
     obj = clutter.scaled(rgba, rng.uniform(*clutter.FILL) * side)
@@ -65,9 +60,9 @@ def _plain(rgba: np.ndarray, rng: np.random.Generator, side: int) -> tuple[np.nd
 def sample(files: list[Path], rng: np.random.Generator, side: int = SIDE) -> tuple[np.ndarray, np.ndarray]:
     """One training composite: (rgb uint8 (side, side, 3), coverage float32 (side, side))."""
     pick = rng.choice(len(files), 3, replace=False)
-    obj, *others = (_rgba(files[int(i)]) for i in pick)
+    obj, *others = (read_png_rgba(files[int(i)]) for i in pick)
     if rng.random() < PLAIN:
-        rgb, cover = _plain(obj, rng, side)
+        rgb, cover = plain_scene(obj, rng, side)
     else:
         rgb, cover = clutter.compose(obj, rng, side, others)
     if rng.random() < 0.5:
