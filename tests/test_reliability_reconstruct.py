@@ -293,3 +293,39 @@ def test_a_huge_image_is_one_clean_line_and_the_limit_can_be_raised(ckpt, views,
     code, err = cli(capsys, "reconstruct", "--checkpoint", ckpt, view, "--out", out, "--max-pixels", 20000)
     assert code == 0 and out.is_file(), err  # the flag wins over the variable
     case.kept("nothing written; with --max-pixels 20000 (the flag wins) the output is written")
+
+
+def test_save_views_never_replaces_an_input_and_asks_before_replacing_saved_ones(ckpt, views, tmp_path,
+                                                                                capsys, fault):
+    folder = tmp_path / "in"
+    folder.mkdir()
+    inputs = [folder / "photo.png", folder / "00_photo.png"]  # view 0 of photo.png is saved as 00_photo.png
+    for src, dst in zip(views, inputs, strict=False):
+        shutil.copy(src, dst)
+    before = {p: p.read_bytes() for p in inputs}
+    out = tmp_path / "object.npy"
+
+    case = fault("reconstruct", "`--save-views` into the inputs' folder, where a framed view's name "
+                                "(00_photo.png) is an input's")
+    args = ("reconstruct", "--checkpoint", ckpt, *inputs, "--out", out, "--save-views")
+    code, err = cli(capsys, *args, folder)
+    line = case.saw(one_error_line(err, "reconstruct"))
+    assert code == 1 and "would replace the input" in line and "00_photo.png" in line
+    assert {p: p.read_bytes() for p in inputs} == before and not out.exists()
+    case.kept("yes: every input byte for byte; nothing written")
+
+    case = fault("reconstruct", "`--save-views DIR` again, where an earlier run saved its views")
+    saved = tmp_path / "saved"
+    assert cli(capsys, "reconstruct", "--checkpoint", ckpt, inputs[0], "--out", out, "--save-views",
+               saved)[0] == 0
+    first = (saved / "00_photo.png").read_bytes()
+    out.unlink()
+    code, err = cli(capsys, *args, saved)
+    line = case.saw(one_error_line(err, "reconstruct"))
+    assert code == 1 and "are there already (00_photo.png)" in line and "--overwrite" in line
+    assert (saved / "00_photo.png").read_bytes() == first and not out.exists()
+    case.kept("yes: the saved views as they were; nothing written")
+
+    code, _ = cli(capsys, *args, saved, "--overwrite")
+    assert code == 0 and out.is_file() and sorted(p.name for p in saved.iterdir()) == ["00_photo.png",
+                                                                                        "01_00_photo.png"]

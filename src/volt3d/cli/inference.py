@@ -68,7 +68,10 @@ def register(subparsers: argparse._SubParsersAction) -> None:
                    help="crop: frame the object as R2N2 renders are; keep: use the image as framed; "
                         "auto (default): keep 137x137 RGBA renders, crop everything else")
     p.add_argument("--save-views", metavar="DIR", default=None,
-                   help="also write the framed 137x137 RGBA views to DIR (to check the masks)")
+                   help="also write the framed 137x137 RGBA views to DIR as NN_<image>.png (to check the "
+                        "masks); files there are not replaced without --overwrite, inputs never")
+    p.add_argument("--overwrite", action="store_true",
+                   help="let --save-views replace framed views an earlier run saved there")
     p.add_argument("--device", default="auto", help=DEVICE_HELP)
     p.add_argument("--threads", type=int, default=None, metavar="N", help=THREADS_HELP)
     p.add_argument("--fast", action=argparse.BooleanOptionalAction, default=True,
@@ -152,7 +155,29 @@ def _check_arguments(args: argparse.Namespace) -> Path:
         check_path(out.parent, "directory", "output directory")  # says what is there instead
     if args.save_views:
         check_output_dir(args.save_views, "--save-views")
+        _check_saved_views(args)
     return out
+
+
+def saved_view_names(images: list[str], folder: str | os.PathLike) -> list[Path]:
+    """Where ``--save-views FOLDER`` writes the framed view of each image: ``NN_<image stem>.png``."""
+    return [Path(folder) / f"{i:02d}_{Path(image).stem}.png" for i, image in enumerate(images)]
+
+
+def _check_saved_views(args: argparse.Namespace) -> None:
+    """Refuse, before anything is read, a ``--save-views`` that would replace a file: one of the inputs
+    (images or masks: never, whatever the flags) or any other file unless ``--overwrite``."""
+    inputs = {Path(p).resolve() for p in [*args.images, *(args.mask or [])]}
+    there = [p for p in saved_view_names(args.images, args.save_views) if p.exists() or p.is_symlink()]
+    for p in there:
+        if p.resolve() in inputs:
+            raise ValueError(f"--save-views {args.save_views}: the framed view {p.name} would replace the "
+                             f"input {p}; save the views to another folder")
+    if there and not args.overwrite:
+        names = ", ".join(p.name for p in there[:3]) + (", ..." if len(there) > 3 else "")
+        raise ValueError(f"--save-views {args.save_views}: {len(there)} of the framed views are there "
+                         f"already ({names}); "
+                         "replace them with --overwrite, or save the views to another folder")
 
 
 def _note_replaced_alpha(images: list[str], masks: list[str] | None) -> None:
@@ -194,10 +219,9 @@ def run_reconstruct(args: argparse.Namespace) -> int:
     if args.save_views:
         from PIL import Image
 
-        folder = Path(args.save_views)
-        folder.mkdir(parents=True, exist_ok=True)
-        for i, v in enumerate(views):
-            Image.fromarray(v.rgba, "RGBA").save(folder / f"{i:02d}_{Path(v.name).stem}.png")
+        Path(args.save_views).mkdir(parents=True, exist_ok=True)
+        for v, path in zip(views, saved_view_names(args.images, args.save_views), strict=True):
+            Image.fromarray(v.rgba, "RGBA").save(path)
     _threads(args)
     model = load(args.checkpoint, device=args.device, max_views=args.max_views, fast=args.fast)
     threshold = model.threshold if args.threshold is None else args.threshold
