@@ -169,6 +169,10 @@ def cmd_report(args) -> int:
                "real objects": prior_baselines(RUNS / "data-r2n2", eval_root=REAL)}
         record["priors"] = {k: {p: v[p]["iou"] for p in ("global", "category")} for k, v in pri.items()}
         _save(record)
+    if "procedural photo split" not in record["priors"]:
+        objects = photo_split_objects(RUNS / "data-photo", RUNS / "data-r2n2", per_category=args.per_category)
+        record["priors"]["procedural photo split"] = _split_priors(objects)
+        _save(record)
     print("\n".join(tables(record)))
     return 0
 
@@ -208,6 +212,27 @@ def tables(record: dict) -> list[str]:
                 lines.append(f"| {name} | {job} ({v['24']['n']}) | {cells} | {_f(pri[prior]['category'])} | "
                              f"{_f(pri[prior]['global'])} |")
     return lines
+
+
+def _split_priors(objects) -> dict:
+    """The global and category mean shapes of data-r2n2's training objects, at the thresholds
+    ``prior_baselines`` chose on its val objects, scored on ``objects``."""
+    import numpy as np
+
+    from volt3d import metrics
+    from volt3d.data.binvox import read_binvox
+    from volt3d.data.r2n2 import load_split, split_items, voxel_path
+    from volt3d.paper.priors import prior_baselines
+
+    root = RUNS / "data-r2n2"
+    pri = prior_baselines(root)
+    items = split_items(load_split(root / "ShapeNet.json"), "train")
+    train = np.stack([read_binvox(voxel_path(root, t, m)).occupancy for t, m in items])
+    tax = np.array([t for t, _ in items])
+    gt = np.stack([read_binvox(o["voxels"]).occupancy for o in objects])
+    means = {"global": np.stack([train.mean(0)] * len(objects)),
+             "category": np.stack([train[tax == o["taxonomy_id"]].mean(0) for o in objects])}
+    return {k: float(metrics.iou_batch(m, gt, [pri[k]["threshold"]])[:, 0].mean()) for k, m in means.items()}
 
 
 def _scored(reconstructor, objects) -> dict:
