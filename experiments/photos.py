@@ -39,6 +39,7 @@ from common import BASE, ROOT, load_avg, machine  # noqa: E402
 LARGE = (2858, 0)
 RUNS = ROOT / "runs" / "photos"
 RECORD = ROOT / "results" / "photos" / "photos.json"
+_RECORD = [RECORD]  # the record this run writes: report --record
 
 
 def _log(msg: str) -> None:
@@ -85,7 +86,8 @@ def cmd_segmenter(args) -> int:
 
     out = Path(args.out or SHIPPED)
     card = train([RUNS / "data-photo", RUNS / "data-r2n2"], out, steps=args.steps, minutes=args.minutes,
-                 workers=args.workers, lr=args.lr, seed=args.seed, init=args.init)
+                 workers=args.workers, lr=args.lr, seed=args.seed, init=args.init,
+                 backgrounds=args.backgrounds)
     card.update(machine=machine(), load=load_avg(), command="python " + " ".join(sys.argv),
                 data=[os.path.relpath(r, ROOT) for r in (RUNS / "data-photo", RUNS / "data-r2n2")])
     out.with_suffix(".json").write_text(json.dumps(card, indent=1) + "\n")
@@ -111,6 +113,7 @@ def cmd_train(args) -> int:
         "val_every_steps": args.val_every,
         "val_views": 8,
         "log_every": 50,
+        "preprocess": {"horizontal_flip": False, "reframe_probability": args.reframe},
     })
     train(cfg, resume=True, command="python " + " ".join(sys.argv))
     return 0
@@ -120,12 +123,12 @@ REAL = ROOT.parent / "shared" / "data" / "shapenet-r2n2-real"  # scored only: ne
 
 
 def _record() -> dict:
-    return json.loads(RECORD.read_text()) if RECORD.is_file() else {}
+    return json.loads(_RECORD[0].read_text()) if _RECORD[0].is_file() else {}
 
 
 def _save(record: dict) -> None:
-    RECORD.parent.mkdir(parents=True, exist_ok=True)
-    RECORD.write_text(json.dumps(record, indent=1) + "\n")
+    _RECORD[0].parent.mkdir(parents=True, exist_ok=True)
+    _RECORD[0].write_text(json.dumps(record, indent=1) + "\n")
 
 
 def _protocol(ckpt: str, data: Path, out: Path, views: tuple[int, ...]) -> dict:
@@ -143,11 +146,13 @@ def cmd_report(args) -> int:
     from volt3d.paper.priors import prior_baselines
     from volt3d.photos import photo_split_objects, real_set_objects
 
+    _RECORD[0] = args.record
     record = _record()
     record.update(machine=machine(), command="python " + " ".join(sys.argv))
-    models = {"shipped evolt-small": "evolt-small", "retrained": str(args.run / "checkpoints" / "best")}
+    models = {"shipped evolt-small": "evolt-small", "retrained": str(args.run / "checkpoints" / "best"),
+              **dict(a.split("=", 1) for a in args.also)}
     for name, ckpt in models.items():
-        shown = ckpt if name.startswith("shipped") else os.path.relpath(ckpt, ROOT)
+        shown = ckpt if not Path(ckpt).exists() else os.path.relpath(ckpt, ROOT)
         res = record.setdefault("models", {}).setdefault(name, {"checkpoint": shown})
         jobs = {
             "r2n2 protocol (v2 test)": lambda c=ckpt, n=name: _protocol(
@@ -246,6 +251,7 @@ def cmd_masks(args) -> int:
     """Mask IoU of the border matting, the segmenter and ``auto_mask`` (the two combined) on procedural val
     objects on plain backgrounds and in clutter (256² JPEGs): what the rule of :mod:`volt3d.masking` rests
     on."""
+    _RECORD[0] = args.record
     import numpy as np
 
     from volt3d import masking, segment
@@ -344,6 +350,8 @@ def main(argv: list[str] | None = None) -> int:
     s.add_argument("--lr", type=float, default=2e-3)
     s.add_argument("--seed", type=int, default=0)
     s.add_argument("--init", type=Path, default=None, help="continue from these segmenter weights")
+    s.add_argument("--backgrounds", type=Path, default=None,
+                   help="photographs behind some scenes (experiments/backgrounds.py makes the folder)")
     s.set_defaults(func=cmd_segmenter)
     t = sub.add_parser("train")
     t.add_argument("--run", type=Path, default=RUNS / "evolt-small-photo")
@@ -351,17 +359,22 @@ def main(argv: list[str] | None = None) -> int:
     t.add_argument("--minutes", type=float, default=None)
     t.add_argument("--lr", type=float, default=1e-4)
     t.add_argument("--val-every", type=int, default=500)
+    t.add_argument("--reframe", type=float, default=0.0,
+                   help="probability per view of framing a render as a photo is framed (preprocess)")
     t.set_defaults(func=cmd_train)
     r = sub.add_parser("report")
     r.add_argument("--run", type=Path, default=RUNS / "evolt-small-photo")
     r.add_argument("--set", type=Path, default=RUNS / "real-on-photos",
                    help="made by `volt3d photos make-real --out runs/photos/real-on-photos`")
     r.add_argument("--per-category", type=int, default=10, help="photo-split test objects per category")
+    r.add_argument("--record", type=Path, default=RECORD, help="the record to resume and write")
+    r.add_argument("--also", nargs="*", default=[], metavar="NAME=CHECKPOINT", help="more models to score")
     r.set_defaults(func=cmd_report)
     mk = sub.add_parser("masks")
     mk.add_argument("--segmenter", type=Path, default=None)
     mk.add_argument("--images", type=int, default=80)
     mk.add_argument("--seed", type=int, default=123)
+    mk.add_argument("--record", type=Path, default=RECORD, help="the record to write the figures into")
     mk.set_defaults(func=cmd_masks)
     sh = sub.add_parser("ship")
     sh.add_argument("--run", type=Path, default=RUNS / "evolt-small-photo")

@@ -13,6 +13,7 @@ from pathlib import Path
 
 import pytest
 
+from volt3d import DEFAULT_MODEL
 from volt3d.cli import build_parser, main
 from volt3d.distributed import pick_device, shard
 
@@ -53,7 +54,7 @@ def test_the_same_thing_has_the_same_flag_and_default():
             assert old not in options, (name, old)
         if "--checkpoint" in options:
             default = options["--checkpoint"].default
-            assert default in ("evolt-small", None), (name, default)  # analyze: None means evolt-small
+            assert default in (DEFAULT_MODEL, None), (name, default)  # analyze: None means the default
         if "--device" in options:
             # train: None means the config's default, which is auto (checked below)
             assert options["--device"].default in ("auto", None), name

@@ -235,3 +235,71 @@ def test_segment_train_writes_a_loadable_segmenter_with_its_curve(tmp_path):
     assert json.loads((tmp_path / "seg.json").read_text())["curve"] == card["curve"]
     alpha, conf, _ = segment.load(tmp_path / "seg.safetensors")(rgb)
     assert alpha.shape == cover.shape
+
+
+def test_photo_crop_takes_a_part_of_the_photograph_at_the_scene_size():
+    photo = np.zeros((300, 400, 3), np.uint8)
+    photo[:, :200] = 255  # left half white, right half black
+    rng = np.random.default_rng(0)
+    crops = [clutter.photo_crop(photo, rng, 96, 128) for _ in range(20)]
+    assert all(c.shape == (96, 128, 3) and c.dtype == np.float32 for c in crops)
+    assert all(0 <= c.min() <= c.max() <= 1 for c in crops)
+    means = [float(c.mean()) for c in crops]
+    assert min(means) < 0.4 and max(means) > 0.6  # different parts of the photograph, not one fixed frame
+
+
+def test_compose_over_a_photograph_keeps_the_photograph_where_the_object_is_not(sample_root):
+    rgba = _render(sample_root)
+    photo = np.full((200, 200, 3), (10, 200, 30), np.uint8)  # a green photograph
+    rgb, cover = clutter.compose(rgba, np.random.default_rng(1), 128, background=photo, shadow=0.0)
+    outside = rgb[cover < 0.01].astype(float)
+    assert outside[:, 1].mean() > 120 and outside[:, 0].mean() < 60  # still green, under light and noise
+    assert (cover > 0.5).mean() > 0.05
+
+
+def test_segment_train_reads_background_photographs_and_validates_on_the_held_out_ones(tmp_path):
+    from volt3d.segment_train import read_backgrounds, train
+
+    with pytest.raises(ValueError, match="no .jpg photographs"):
+        read_backgrounds(tmp_path)
+    for split, colour in (("train", (200, 30, 30)), ("val", (30, 30, 200))):
+        (tmp_path / "bg" / split).mkdir(parents=True)
+        Image.new("RGB", (160, 120), colour).save(tmp_path / "bg" / split / "a.jpg")
+    assert read_backgrounds(tmp_path / "bg" / "train")[0].shape == (120, 160, 3)
+    root = gen.generate_dataset(tmp_path / "d", per_category=5, seed=2, categories=["chair"], progress=False)
+    card = train([root], tmp_path / "seg.safetensors", steps=2, batch=2, workers=0, val_every=2,
+                 val_samples=4, backgrounds=tmp_path / "bg")
+    assert {"val_mask_iou", "val_photo_mask_iou"} <= set(card["curve"][-1]) and card["photo_share"] > 0
+
+
+def test_reframe_frames_the_chosen_views_like_a_photo_and_leaves_the_others(sample_root):
+    from volt3d.data.framing import reframe
+
+    views = torch.from_numpy(np.stack([_render(sample_root, v) for v in range(4)]))
+    assert reframe(views, 0.0, torch.Generator().manual_seed(0)) is views
+    out = reframe(views, 1.0, torch.Generator().manual_seed(0), fill=(0.7, 0.7))
+    assert out.shape == views.shape and not torch.equal(out, views)
+    for view in out.numpy():
+        ys, xs = np.nonzero(view[..., 3] > 127)
+        longest = max(np.ptp(ys), np.ptp(xs)) + 1
+        assert longest == pytest.approx(0.7 * 137, abs=3)
+        assert (xs.min() + xs.max()) / 2 == pytest.approx(68, abs=3)
+        assert (ys.min() + ys.max()) / 2 == pytest.approx(68, abs=3)
+    assert torch.equal(views[0], torch.from_numpy(np.array(_render(sample_root, 0))))  # the input is kept
+    rgb = views[..., :3].contiguous()
+    assert reframe(rgb, 1.0, None) is rgb
+
+
+def test_preprocess_reframes_only_when_training():
+    from volt3d.data.transforms import Preprocess, PreprocessConfig
+
+    views = np.zeros((2, 137, 137, 4), np.uint8)
+    views[:, 10:40, 10:40] = (200, 50, 50, 255)  # a small square in the top-left corner
+    cfg = PreprocessConfig(input_size=64, reframe_probability=1.0, brightness=0, contrast=0, saturation=0,
+                           lighting_std=0, horizontal_flip=False, channel_permutation=False,
+                           train_background=(255, 255))
+    test = Preprocess(cfg, train=False)(views)
+    train = Preprocess(cfg, train=True)(views, generator=torch.Generator().manual_seed(0))
+    red = lambda x: (x[:, 0] > x[:, 1] + 1).float().mean(0)  # noqa: E731 - where the square is
+    assert red(test)[:32, :32].mean() > red(test)[32:, 32:].mean()  # as rendered: top-left
+    assert red(train)[24:40, 24:40].mean() > 0.9  # framed: centred and large

@@ -8,6 +8,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+import torch
 
 import volt3d
 from volt3d import checkpoint, metrics
@@ -52,8 +53,9 @@ def test_a_local_path_of_that_name_wins(tmp_path, monkeypatch):
         checkpoint.resolve("evolt-small")
 
 
-def test_reconstructs_fresh_test_objects_above_the_floor(fresh):
-    model = volt3d.load("evolt-small")
+@pytest.mark.parametrize("name", ["evolt-small", volt3d.DEFAULT_MODEL])
+def test_reconstructs_fresh_test_objects_above_the_floor(fresh, name):
+    model = volt3d.load(name)
     ious = {1: [], 24: []}
     for _tax, views, vox in fresh:
         images = sorted(views.glob("*.png"))
@@ -63,7 +65,7 @@ def test_reconstructs_fresh_test_objects_above_the_floor(fresh):
             ious[m].append(metrics.iou_batch(grid[None], gt, (model.threshold,))[0, 0])
     iou1, iou24 = float(np.mean(ious[1])), float(np.mean(ious[24]))
     print(
-        f"shipped evolt-small on {len(fresh)} fresh test objects: IoU {iou24:.4f} at 24 views, "
+        f"shipped {name} on {len(fresh)} fresh test objects: IoU {iou24:.4f} at 24 views, "
         f"{iou1:.4f} at 1 view"
     )
     assert iou24 >= IOU_FLOOR_24 and iou1 >= IOU_FLOOR_1
@@ -74,10 +76,30 @@ def test_commands_take_the_name_and_default_to_it(fresh, tmp_path, capsys):
     _tax, views, _vox = fresh[0]
     images = [str(p) for p in sorted(views.glob("*.png"))[:3]]
     assert main(["reconstruct", *images, "--out", str(tmp_path / "a.npy")]) == 0  # no --checkpoint
-    assert (
-        main(["reconstruct", "--checkpoint", "evolt-small", *images, "--out", str(tmp_path / "b.npy")]) == 0
-    )
+    default = volt3d.DEFAULT_MODEL
+    assert main(["reconstruct", "--checkpoint", default, *images, "--out", str(tmp_path / "b.npy")]) == 0
+    assert main(["reconstruct", "--checkpoint", "evolt-small", *images, "--out", str(tmp_path / "c.npy")]) \
+        == 0
     np.testing.assert_array_equal(np.load(tmp_path / "a.npy"), np.load(tmp_path / "b.npy"))
+    assert not np.array_equal(np.load(tmp_path / "a.npy"), np.load(tmp_path / "c.npy"))  # another model
+    assert volt3d.load().meta["pretrained"]["name"] == default  # the API's default too
+
+
+def test_the_default_is_a_shipped_interpolation_of_two_shipped_models():
+    """evolt-small-wise = (1 - a) evolt-small + a evolt-small-photo, tensor by tensor
+    (docs/pretrained-wise.md)."""
+    from safetensors.torch import load_file
+
+    assert volt3d.DEFAULT_MODEL in checkpoint.PRETRAINED
+    weights, meta = checkpoint.resolve(volt3d.DEFAULT_MODEL)
+    assert weights.stat().st_size <= 10 * 2**20
+    alpha = json.loads(meta.read_text())["pretrained"]["interpolation"]["alpha"]
+    mix, a, b = (load_file(checkpoint.resolve(n)[0]) for n in (volt3d.DEFAULT_MODEL, "evolt-small",
+                                                                "evolt-small-photo"))
+    key = next(k for k in mix if mix[k].is_floating_point() and mix[k].numel() > 100)
+    expected = (1 - alpha) * a[key].double() + alpha * b[key].double()
+    assert 0 < alpha < 1 and torch.allclose(mix[key].double(), expected, atol=1e-6)
+    assert not torch.equal(a[key], b[key])
 
 
 def test_evaluating_the_shipped_model_leaves_it_unchanged(fresh, tmp_path, monkeypatch):

@@ -1,11 +1,15 @@
 """volt3d: multi-view 3D object reconstruction with Transformers (VolT, VolT+, EVolT).
 
-``volt3d.load(CKPT)``, ``volt3d.to_mesh(grid)`` and ``volt3d.save(grid_or_mesh, path)`` are the
-inference API (:mod:`volt3d.inference`); they are imported on first use so that ``import volt3d``
-stays light (no torch import).
+``volt3d.load(CKPT)`` (default :data:`DEFAULT_MODEL`), ``volt3d.to_mesh(grid)`` and
+``volt3d.save(grid_or_mesh, path)`` are the inference API (:mod:`volt3d.inference`); they are imported on
+first use so that ``import volt3d`` stays light (no torch import).
 """
 
 __version__ = "0.1.0"
+
+# The shipped model that reconstruct, app, evaluate, analyze and volt3d.load() use unless told otherwise
+# (docs/pretrained-wise.md); every shipped model stays loadable by name (volt3d.checkpoint.PRETRAINED).
+DEFAULT_MODEL = "evolt-small-wise"
 
 _LAZY = {"load": "volt3d.inference", "to_mesh": "volt3d.inference", "save": "volt3d.inference"}
 

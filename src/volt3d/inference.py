@@ -26,6 +26,7 @@ import torch
 import trimesh
 from PIL import Image
 
+from volt3d import DEFAULT_MODEL
 from volt3d.fileio import atomic_write_bytes
 from volt3d.image_sources import ImageError, a_type, is_tensor
 from volt3d.images import FRAME, MAX_PIXELS, OBJECT_FILL, ImageSource, PreparedView, prepare_image
@@ -179,7 +180,7 @@ class Reconstructor:
         return self.predict(self.model_input(self.prepare(images, masks, framing=framing)))
 
 
-def load(checkpoint: str | os.PathLike, *, device: str | torch.device = "auto",
+def load(checkpoint: str | os.PathLike = DEFAULT_MODEL, *, device: str | torch.device = "auto",
          max_views: int = MAX_VIEWS, fast: bool = True, compile: bool = False,
          max_pixels: int = MAX_PIXELS) -> Reconstructor:
     """The :class:`Reconstructor` of a checkpoint (directory, ``.safetensors`` + ``.json``, run

@@ -3,8 +3,9 @@
 A photo given to ``volt3d reconstruct`` with neither alpha nor mask has to be cut out before it looks
 like an R2N2 render. The border-colour matting of :func:`volt3d.images.estimate_mask` works on plain
 backgrounds only; :class:`Segmenter` finds the object in clutter. It was trained here on procedural
-objects composited into procedural scenes (:mod:`volt3d.data.procedural.clutter`, training in
-:mod:`volt3d.segment_train`), never on a photograph; its figures are in ``docs/segmenter.md``.
+objects composited into procedural scenes and over crops of wallpapers and sample pictures of other
+packages (:mod:`volt3d.data.procedural.clutter`, training in :mod:`volt3d.segment_train`), never on the
+photographs the photo evaluation uses; its figures are in ``docs/segmenter.md``.
 
 The network (:class:`SegNet`) is a U-Net of five stride-2 stages (16–96 channels, batch norm, ReLU):
 it reads the image with its longest side at ``SIDE`` px (both sides rounded to multiples of 32) and

@@ -7,7 +7,14 @@ Each sample is one view of a training object of the roots (``rendering/NN.png``,
 clutter; a share ``PLAIN`` of samples get a plain background instead (a colour, a gradient, noise),
 so that the segmenter also cuts out objects on plain backgrounds. Then a horizontal flip and a JPEG
 round trip. The target is the object's coverage. Validation: ``VAL_SAMPLES`` fixed composites of the
-roots' val objects, mask IoU at 0.5; the best of the validations is saved. No photograph is used.
+roots' val objects, mask IoU at 0.5; the best of the validations is saved.
+
+``--backgrounds DIR`` (optional) adds photographs: ``DIR/train/*.jpg`` replace the procedural scene in a
+share ``PHOTO`` of the cluttered samples (a random crop, :func:`clutter.photo_crop`; the other objects and
+the shadow are still added), and ``DIR/val/*.jpg`` make a second validation set of as many composites;
+the checkpoint is then the best mean of the two. ``experiments/backgrounds.py`` makes such a folder from
+the wallpapers and sample pictures of some packages; the photographs the photo evaluation uses
+(``volt3d.photos``) must never be among them.
 
 Loss: BCE + soft Dice. AdamW, linear warm-up then cosine decay, batch ``--batch`` at ``SIDE``².
 """
@@ -23,13 +30,23 @@ from pathlib import Path
 import numpy as np
 import torch
 import torch.nn.functional as F
+from PIL import Image
 
 from volt3d.data.procedural import clutter
 from volt3d.data.r2n2 import load_split, read_png_rgba
 from volt3d.segment import SIDE, SegNet, load, normalise, save
 
 PLAIN = 0.15
+PHOTO = 0.6
 VAL_SAMPLES = 256
+
+
+def read_backgrounds(folder: Path) -> list[np.ndarray]:
+    """The photographs (uint8 RGB) of ``folder/*.jpg``; ValueError naming the folder when there are none."""
+    files = sorted(Path(folder).glob("*.jpg"))
+    if not files:
+        raise ValueError(f"{folder}: no .jpg photographs to use as backgrounds")
+    return [np.asarray(Image.open(f).convert("RGB")) for f in files]
 
 
 def view_files(roots: list[Path], split: str) -> list[Path]:
@@ -57,14 +74,17 @@ def plain_scene(rgba: np.ndarray, rng: np.random.Generator, side: int) -> tuple[
     return (np.clip(canvas, 0, 1) * 255 + 0.5).astype(np.uint8), full
 
 
-def sample(files: list[Path], rng: np.random.Generator, side: int = SIDE) -> tuple[np.ndarray, np.ndarray]:
-    """One training composite: (rgb uint8 (side, side, 3), coverage float32 (side, side))."""
+def sample(files: list[Path], rng: np.random.Generator, side: int = SIDE,
+           photos: list[np.ndarray] = (), photo_share: float = PHOTO) -> tuple[np.ndarray, np.ndarray]:
+    """One training composite: (rgb uint8 (side, side, 3), coverage float32 (side, side)); over one of
+    ``photos`` with probability ``photo_share`` of the cluttered ones, when there are photos."""
     pick = rng.choice(len(files), 3, replace=False)
     obj, *others = (read_png_rgba(files[int(i)]) for i in pick)
     if rng.random() < PLAIN:
         rgb, cover = plain_scene(obj, rng, side)
     else:
-        rgb, cover = clutter.compose(obj, rng, side, others)
+        photo = photos[int(rng.integers(len(photos)))] if photos and rng.random() < photo_share else None
+        rgb, cover = clutter.compose(obj, rng, side, others, background=photo)
     if rng.random() < 0.5:
         rgb, cover = rgb[:, ::-1], cover[:, ::-1]
     if rng.random() < 0.7:
@@ -75,16 +95,21 @@ def sample(files: list[Path], rng: np.random.Generator, side: int = SIDE) -> tup
 class Composites(torch.utils.data.IterableDataset):
     """An endless stream of batches of :func:`sample`, seeded per worker."""
 
-    def __init__(self, files: list[Path], batch: int, seed: int):
-        self.files, self.batch, self.seed = files, batch, seed
+    def __init__(self, files: list[Path], batch: int, seed: int, photos: list[np.ndarray] = ()):
+        self.files, self.batch, self.seed, self.photos = files, batch, seed, photos
 
     def __iter__(self):
         info = torch.utils.data.get_worker_info()
         rng = np.random.default_rng([self.seed, info.id if info else 0])
         while True:
-            pairs = [sample(self.files, rng) for _ in range(self.batch)]
+            pairs = [sample(self.files, rng, photos=self.photos) for _ in range(self.batch)]
             yield (torch.from_numpy(np.stack([p[0] for p in pairs])),
                    torch.from_numpy(np.stack([p[1] for p in pairs])))
+
+
+def _stack(pairs: list[tuple[np.ndarray, np.ndarray]]) -> tuple[torch.Tensor, torch.Tensor]:
+    """(rgb, coverage) pairs stacked into two tensors (N, H, W, 3) and (N, H, W)."""
+    return tuple(torch.from_numpy(np.stack([p[k] for p in pairs])) for k in (0, 1))
 
 
 def _card(init: Path | None) -> dict | None:
@@ -116,18 +141,22 @@ def mask_iou(net: SegNet, rgb: torch.Tensor, cover: torch.Tensor, batch: int = 3
 
 def train(roots: list[Path], out: Path, *, steps: int, batch: int = 16, lr: float = 2e-3, seed: int = 0,
           workers: int = 1, minutes: float | None = None, val_every: int = 250,
-          val_samples: int = VAL_SAMPLES, init: Path | None = None) -> dict:
+          val_samples: int = VAL_SAMPLES, init: Path | None = None,
+          backgrounds: Path | None = None) -> dict:
     """Train a :class:`SegNet` (from the weights of ``init`` if given); save the best validation's weights
     to ``out``; returns its card (with ``init``'s card as ``started_from``)."""
     torch.manual_seed(seed)
     train_files, val_files = view_files(roots, "train"), view_files(roots, "val")
+    photos = read_backgrounds(Path(backgrounds) / "train") if backgrounds is not None else []
     rng = np.random.default_rng([seed, 99])
-    val = [sample(val_files, rng) for _ in range(val_samples)]
-    val_rgb = torch.from_numpy(np.stack([v[0] for v in val]))
-    val_cover = torch.from_numpy(np.stack([v[1] for v in val]))
+    vals = {"val_mask_iou": _stack([sample(val_files, rng) for _ in range(val_samples)])}
+    if backgrounds is not None:
+        held_out = read_backgrounds(Path(backgrounds) / "val")
+        vals["val_photo_mask_iou"] = _stack([sample(val_files, rng, photos=held_out, photo_share=1.0)
+                                             for _ in range(val_samples)])
     net = load(init).net.train() if init is not None else SegNet()
     opt = torch.optim.AdamW(net.parameters(), lr=lr, weight_decay=1e-4)
-    loader = torch.utils.data.DataLoader(Composites(train_files, batch, seed), batch_size=None,
+    loader = torch.utils.data.DataLoader(Composites(train_files, batch, seed, photos), batch_size=None,
                                          num_workers=workers, persistent_workers=workers > 0)
     best, curve, start = -1.0, [], time.time()
     for step, (rgb, cover) in enumerate(loader, 1):
@@ -141,16 +170,19 @@ def train(roots: list[Path], out: Path, *, steps: int, batch: int = 16, lr: floa
         opt.step()
         done = step >= steps or progress >= 1.0
         if step % val_every == 0 or done:
-            iou = float(mask_iou(net, val_rgb, val_cover).mean())
+            ious = {k: round(float(mask_iou(net, *v).mean()), 4) for k, v in vals.items()}
+            iou = float(np.mean(list(ious.values())))
             curve.append({"step": step, "minutes": round((time.time() - start) / 60, 2),
-                          "loss": round(loss.item(), 4), "val_mask_iou": round(iou, 4)})
+                          "loss": round(loss.item(), 4), **ious})
             print(json.dumps(curve[-1]), flush=True)
             if iou > best:
                 best = iou
                 card = {"format": "volt3d-segmenter", "side": SIDE, "widths": list(net.widths),
                         "parameters": sum(p.numel() for p in net.parameters()), "step": step,
-                        "val_mask_iou": round(iou, 4), "val_samples": val_samples, "batch": batch, "lr": lr,
+                        **ious, "val_samples": val_samples, "batch": batch, "lr": lr,
                         "seed": seed, "data": [str(r) for r in roots], "curve": curve,
+                        "backgrounds": None if backgrounds is None else str(backgrounds),
+                        "photo_share": PHOTO if photos else 0.0,
                         "started_from": _card(init)}
                 save(net, out, card)
         if done:
@@ -171,9 +203,11 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--workers", type=int, default=1)
     p.add_argument("--init", type=Path, default=None, help="start from these segmenter weights")
+    p.add_argument("--backgrounds", type=Path, default=None,
+                   help="a folder of photographs: train/*.jpg behind some samples, val/*.jpg validate")
     a = p.parse_args(argv)
     train(a.data, a.out, steps=a.steps, batch=a.batch, lr=a.lr, seed=a.seed, workers=a.workers,
-          minutes=a.minutes, init=a.init)
+          minutes=a.minutes, init=a.init, backgrounds=a.backgrounds)
     return 0
 
 

@@ -5,7 +5,7 @@ exposes ``register(subparsers)``; every parser sets ``func`` to a callable takin
 and returning an exit status.
 
 One convention for every subcommand (the table is ``docs/cli.md``): ``--checkpoint`` for the model a
-command reads (a checkpoint, run directory or shipped name; default ``evolt-small``), ``--data`` for
+command reads (a checkpoint, run directory or shipped name; default ``volt3d.DEFAULT_MODEL``), ``--data`` for
 the dataset root it reads, ``--out`` for what it writes, ``--workers`` for its processes, ``--device``
 (default ``auto``), ``--threads``. Every command also takes ``-v``/``--verbose`` (debug log lines),
 ``-q``/``--quiet`` (warnings and errors only, no progress bars) and ``--debug`` (tracebacks); they are
@@ -25,6 +25,8 @@ import logging
 import sys
 import warnings
 
+from volt3d import DEFAULT_MODEL
+
 # Modules that add subcommands; each has register(subparsers).
 _COMMAND_MODULES = ("data", "engine", "inference", "photos", "paper", "config")
 
@@ -35,8 +37,8 @@ logger = logging.getLogger("volt3d.cli")
 
 # The help of the flags every command spells the same way (docs/cli.md).
 CHECKPOINT_HELP = ("checkpoint directory (model.safetensors + meta.json), run directory (its "
-                   "checkpoints/best), .safetensors file, or a shipped model's name (default evolt-small, "
-                   "see docs/pretrained.md)")
+                   "checkpoints/best), .safetensors file, or a shipped model's name (default "
+                   f"{DEFAULT_MODEL}, see docs/pretrained.md)")
 DATA_HELP = "dataset root in the ShapeNet-R2N2 layout (ShapeNetRendering/, ShapeNetVox32/, ShapeNet.json)"
 DEVICE_HELP = ("auto (default: the GPU of this process's LOCAL_RANK under torchrun, cuda:0 where there is a "
                "GPU, else the CPU), cpu, cuda or cuda:K")

@@ -9,6 +9,8 @@ import shlex
 import time
 from pathlib import Path
 
+from volt3d import DEFAULT_MODEL
+
 logger = logging.getLogger("volt3d.cli")
 
 # volt3d.evaluation.EVAL_VIEWS, repeated so that building the parser does not import torch.
@@ -171,7 +173,7 @@ def cmd_analyze(args: argparse.Namespace) -> int:
 
         logger.warning("a checkpoint given without --checkpoint is deprecated and will be an error in the "
                        "next release: use volt3d analyze --checkpoint CKPT [CKPT ...]")
-    checkpoints = [*(args.checkpoint or []), *args.legacy_checkpoints] or ["evolt-small"]
+    checkpoints = [*(args.checkpoint or []), *args.legacy_checkpoints] or [DEFAULT_MODEL]
     from volt3d.cli import check_counts, check_paths
 
     check_counts(args, "objects", "views", "batch_size")
@@ -304,7 +306,7 @@ def _add_evaluate(subparsers: argparse._SubParsersAction) -> None:
     from volt3d.cli import CHECKPOINT_HELP, DATA_HELP, DEVICE_HELP, WORKERS_HELP, deprecated_alias
 
     p = _parser(subparsers, "evaluate", cmd_evaluate)
-    p.add_argument("--checkpoint", default="evolt-small", metavar="CKPT", help=CHECKPOINT_HELP)
+    p.add_argument("--checkpoint", default=DEFAULT_MODEL, metavar="CKPT", help=CHECKPOINT_HELP)
     p.add_argument("--data", required=True, metavar="ROOT", help=DATA_HELP)
     p.add_argument("--split-file", default=None, metavar="JSON", help="default ROOT/ShapeNet.json")
     p.add_argument("--views", type=_views, default=list(EVAL_VIEWS), metavar="1,2,...",
@@ -330,7 +332,7 @@ def _add_analyze(subparsers: argparse._SubParsersAction) -> None:
     p = _parser(subparsers, "analyze", cmd_analyze)
     p.add_argument("--checkpoint", nargs="+", default=None, metavar="CKPT",
                    help="one or more checkpoints, run directories or shipped model names, compared side by "
-                        "side (default evolt-small)")
+                        "side (default the shipped default model)")
     p.add_argument("legacy_checkpoints", nargs="*", metavar="CKPT", help=argparse.SUPPRESS)
     p.add_argument("--data", required=True, metavar="ROOT", help=DATA_HELP)
     p.add_argument("--out", default=None, metavar="DIR",

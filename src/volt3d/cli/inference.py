@@ -7,6 +7,8 @@ import os
 import warnings
 from pathlib import Path
 
+from volt3d import DEFAULT_MODEL
+
 # volt3d.inference's FORMATS, MAX_VIEWS, METHODS and volt3d.images' MAX_PIXELS, MAX_FILE_BYTES, repeated so
 # that building the parser does not import torch, trimesh or scipy.
 FORMATS = (".glb", ".obj", ".ply", ".binvox", ".npy")
@@ -32,7 +34,7 @@ Images of more than --max-pixels pixels (default 50,000,000, or the environment 
 VOLT3D_MAX_PIXELS) are refused before they are decoded.
 
 examples:
-  volt3d reconstruct photo1.jpg photo2.jpg --out chair.glb       (the shipped evolt-small)
+  volt3d reconstruct photo1.jpg photo2.jpg --out chair.glb       (the shipped default model)
   volt3d reconstruct --checkpoint runs/demo/evolt-small photo1.jpg photo2.jpg --out chair.glb
 """
 
@@ -42,7 +44,7 @@ with the views as the model saw them and downloads (.glb, .obj, .binvox). Runs o
 no analytics, no share link; files are written only to a temporary directory of its own.
 
 examples:
-  volt3d app                                                      (the shipped evolt-small)
+  volt3d app                                                      (the shipped default model)
   volt3d app --checkpoint runs/demo/evolt-small --data runs/demo/data
 """
 
@@ -54,7 +56,7 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     p = subparsers.add_parser("reconstruct", help="reconstruct an object from your own images",
                               description=RECONSTRUCT_HELP, formatter_class=raw)
     p.add_argument("images", nargs="+", metavar="IMG", help="images of one object (1 to --max-views)")
-    p.add_argument("--checkpoint", default="evolt-small", metavar="CKPT", help=CHECKPOINT_HELP)
+    p.add_argument("--checkpoint", default=DEFAULT_MODEL, metavar="CKPT", help=CHECKPOINT_HELP)
     p.add_argument("--out", required=True, metavar="OBJECT", help=f"output file: {' '.join(FORMATS)}")
     p.add_argument("--threshold", type=float, default=None, metavar="T",
                    help="occupancy threshold for meshes and .binvox (default: the checkpoint's, set on val)")
@@ -85,7 +87,7 @@ def register(subparsers: argparse._SubParsersAction) -> None:
 
     a = subparsers.add_parser("app", help="web page: upload images, see the 3D reconstruction",
                               description=APP_HELP, formatter_class=raw)
-    a.add_argument("--checkpoint", default="evolt-small", metavar="CKPT", help=CHECKPOINT_HELP)
+    a.add_argument("--checkpoint", default=DEFAULT_MODEL, metavar="CKPT", help=CHECKPOINT_HELP)
     a.add_argument("--host", default="127.0.0.1",
                    help="address to listen on (default 127.0.0.1: this machine only)")
     a.add_argument("--port", type=int, default=7860, help="port (default 7860)")

@@ -6,6 +6,8 @@ import argparse
 import json
 from pathlib import Path
 
+from volt3d import DEFAULT_MODEL
+
 MAKE_HELP = """\
 Paste views of the real objects of an R2N2-layout root (its test split) onto random crops of the
 photographs bundled with scikit-image, the object about half the frame, and save them as RGB JPEGs
@@ -73,8 +75,8 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     make.set_defaults(func=_make)
     ev = sub.add_parser("evaluate", help="score a checkpoint on a photo set", description=EVALUATE_HELP,
                         formatter_class=argparse.RawDescriptionHelpFormatter)
-    ev.add_argument("--checkpoint", default="evolt-small",
-                    help="checkpoint or shipped model (default evolt-small)")
+    ev.add_argument("--checkpoint", default=DEFAULT_MODEL,
+                    help=f"checkpoint or shipped model (default {DEFAULT_MODEL})")
     ev.add_argument("--set", type=Path, default=None, help="a set made by `volt3d photos make-real`")
     ev.add_argument("--photo-root", type=Path, default=None, help="a root of `data generate --cameras photo`")
     ev.add_argument("--r2n2-root", type=Path, default=None, help="the same objects with R2N2 cameras")

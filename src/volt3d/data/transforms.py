@@ -35,6 +35,7 @@ import numpy as np
 import torch
 import torch.nn.functional as F
 
+from volt3d.data.framing import reframe
 from volt3d.domains import ConfigError, above, at_least, between, check_domains
 
 IMAGENET_MEAN = (0.485, 0.456, 0.406)
@@ -78,6 +79,9 @@ class PreprocessConfig:
         137² render), one sigma per object.
     pixel_noise_std: additive Gaussian pixel noise (independent per pixel, channel and view) with a
         std uniform in [0, pixel_noise_std] per object, on the [0, 1] scale, after the colour steps.
+    reframe_probability: probability, per view, of framing the render as ``volt3d reconstruct`` frames a
+        photo (:func:`volt3d.data.framing.reframe`: the object's box centred, its longest side 0.58-0.78
+        of the frame), before the crop: a model trained with it reads framed photos as it reads renders.
     """
 
     input_size: int = 224
@@ -97,6 +101,7 @@ class PreprocessConfig:
     background_styles: tuple[str, ...] = ()
     blur_sigma: float = 0.0
     pixel_noise_std: float = 0.0
+    reframe_probability: float = 0.0
 
     def __post_init__(self):
         check_domains(self, PREPROCESS_DOMAINS)
@@ -110,7 +115,7 @@ PREPROCESS_DOMAINS = {
     "test_background": between(0, 255), "brightness": between(0, 1), "contrast": between(0, 1),
     "saturation": between(0, 1), "lighting_std": at_least(0), "mean": between(0, 1), "std": above(0),
     "hue": between(0, 0.5), "greyscale_probability": between(0, 1), "blur_sigma": at_least(0),
-    "pixel_noise_std": at_least(0),
+    "pixel_noise_std": at_least(0), "reframe_probability": between(0, 1),
 }
 
 
@@ -313,6 +318,8 @@ class Preprocess:
     ) -> torch.Tensor:
         cfg = self.cfg
         x = _check_views(views)
+        if self.train and cfg.reframe_probability > 0:
+            x = reframe(x, cfg.reframe_probability, generator)
         h, w = x.shape[1:3]
         c = cfg.crop_size
         if h < c or w < c:

@@ -1,6 +1,7 @@
 """Procedural clutter: an object's RGBA render composited into a photo-like RGB scene, with its mask.
 
-What a photo adds to a render, drawn from a numpy Generator, in numpy only (no photograph is used):
+What a photo adds to a render, drawn from a numpy Generator, in numpy only (or, given one, over a crop of
+a photograph: :func:`photo_crop`):
 
 - **a scene behind the object**: a room (a wall and a floor meeting at a horizon, the floor in
   perspective with tiles, planks or a rug-like noise), an outdoor ground under a sky gradient, a
@@ -193,13 +194,28 @@ def _flat_shapes(canvas: np.ndarray, rng: np.random.Generator) -> None:
         canvas[inside] = _colour(rng) * rng.uniform(0.7, 1.1)
 
 
+def photo_crop(photo: np.ndarray, rng: np.random.Generator, h: int, w: int) -> np.ndarray:
+    """A random crop of ``photo`` (uint8 (H, W, 3)), 0.35-1 of its shorter side, maybe mirrored, resized
+    to (h, w): float32 in [0, 1]."""
+    ph, pw = photo.shape[:2]
+    side = rng.uniform(0.35, 1.0) * min(ph, pw)
+    ch, cw = (side, side * w / h) if w <= h else (side * h / w, side)
+    ch, cw = min(ch, ph), min(cw, pw)
+    y0, x0 = rng.uniform(0, ph - ch), rng.uniform(0, pw - cw)
+    crop = Image.fromarray(photo).crop((round(x0), round(y0), round(x0 + cw), round(y0 + ch)))
+    out = np.asarray(crop.resize((w, h), Image.BILINEAR), np.float32) / 255.0
+    return np.ascontiguousarray(out[:, ::-1] if rng.random() < 0.5 else out)
+
+
 def compose(rgba: np.ndarray, rng: np.random.Generator, size: int | tuple[int, int] = 192,
             distractors: Sequence[np.ndarray] = (), *, fill: tuple[float, float] = FILL,
-            shadow: float = 0.7) -> tuple[np.ndarray, np.ndarray]:
+            shadow: float = 0.7, background: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray]:
     """The object render ``rgba`` (uint8 (H, W, 4)) in a random scene of ``size`` (side or (h, w)):
     returns (rgb uint8 (h, w, 3), coverage float32 (h, w) in [0, 1]). ``distractors``: other RGBA renders
     placed smaller around it (each used with probability 0.6); ``shadow``: the probability of a ground
-    shadow. The object's longest side is ``fill`` of the frame's shorter side, drawn uniformly."""
+    shadow. The object's longest side is ``fill`` of the frame's shorter side, drawn uniformly.
+    ``background``: a photograph (uint8 (H', W', 3)) to crop the scene from instead of a procedural one
+    (:func:`photo_crop`)."""
     h, w = (size, size) if isinstance(size, int) else size
     longest = rng.uniform(*fill) * min(h, w)
     obj = scaled(rgba, longest)
@@ -207,8 +223,11 @@ def compose(rgba: np.ndarray, rng: np.random.Generator, size: int | tuple[int, i
     top = int(rng.uniform(0.02 * h, max(0.02 * h, 0.98 * h - oh) + 1))
     left = int(rng.uniform(0.02 * w, max(0.02 * w, 0.98 * w - ow) + 1))
     horizon = (top + oh * rng.uniform(0.3, 0.95)) / h
-    canvas = scene(rng, h, w, horizon)
-    _flat_shapes(canvas, rng)
+    if background is None:
+        canvas = scene(rng, h, w, horizon)
+        _flat_shapes(canvas, rng)
+    else:
+        canvas = photo_crop(background, rng, h, w)
     for d in distractors:
         if rng.random() < 0.6:
             small = scaled(d, longest * rng.uniform(0.3, 0.9))
