@@ -22,7 +22,8 @@ from volt3d.data.procedural.shapes import FAMILIES
 LARGE_PER_CATEGORY, LARGE_SEED, GENERATOR = shipped_data("evolt-small")
 PER_CATEGORY = 2  # test objects generated here, per category: 26 in all
 # Mean IoU of these 26 objects (generator v2) measured when the weights were shipped (2026-12-16): 0.7690
-# at 24 views, 0.6421 at 1 view; the floors leave a margin for other CPUs' bf16 rounding and Mesa versions.
+# at 24 views, 0.6421 at 1 view (evolt-small-wise, the default, 2026-12-22: 0.7617 and 0.6314); the floors
+# leave a margin for other CPUs' bf16 rounding and Mesa versions.
 # The category mean shape scores 0.40 on the v2 test objects (docs/pretrained.md).
 IOU_FLOOR_24 = 0.70
 IOU_FLOOR_1 = 0.58
