@@ -102,9 +102,7 @@ class Composites(torch.utils.data.IterableDataset):
         info = torch.utils.data.get_worker_info()
         rng = np.random.default_rng([self.seed, info.id if info else 0])
         while True:
-            pairs = [sample(self.files, rng, photos=self.photos) for _ in range(self.batch)]
-            yield (torch.from_numpy(np.stack([p[0] for p in pairs])),
-                   torch.from_numpy(np.stack([p[1] for p in pairs])))
+            yield _stack([sample(self.files, rng, photos=self.photos) for _ in range(self.batch)])
 
 
 def _stack(pairs: list[tuple[np.ndarray, np.ndarray]]) -> tuple[torch.Tensor, torch.Tensor]:
