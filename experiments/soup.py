@@ -7,10 +7,10 @@ Both ends start from the same weights (the fine-tune's init), so the path betwee
 and a point on it can keep most of the fine-tune's photo gain at little of its R2N2 cost. Each α is scored
 on **val objects only** (procedural, of ``python experiments/photos.py data``): the R2N2 views of
 ``data-r2n2``'s val objects (24 views, the model's threshold), and the first ``--photos`` photos of
-``data-photo``'s val objects, segmented by the shipped segmenter, through the user's path. ``--write A``
-writes θ(A) as a checkpoint directory (``runs/photos/soup-A/checkpoints/best``) for the test figures;
-``--ship A --record results/photos/photos-2.json`` copies it into the package as ``evolt-small-wise`` with
-its test figures (``python experiments/photos.py report --also evolt-small-wise=...`` makes them).
+``data-photo``'s val objects, segmented by the shipped segmenter, through the user's path; each α's
+checkpoint stays in ``runs/photos/soup-A/checkpoints/best`` for the test figures. ``--ship A --record
+results/photos/photos-2.json`` copies it into the package as ``evolt-small-wise`` with its test figures
+(``python experiments/photos.py report --also evolt-small-wise=...`` makes them).
 """
 
 from __future__ import annotations
@@ -101,7 +101,6 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--alphas", type=float, nargs="*", default=[])
     p.add_argument("--photos", type=int, default=8, help="photos per val object")
     p.add_argument("--out", type=Path, default=None, help="the JSON of the val figures")
-    p.add_argument("--write", type=float, default=None, help="write this α's checkpoint")
     p.add_argument("--ship", type=float, default=None, help="ship this α's checkpoint as " + SHIPPED_NAME)
     p.add_argument("--record", type=Path, default=None, help="the report record with its test figures")
     args = p.parse_args(argv)
@@ -121,10 +120,6 @@ def main(argv: list[str] | None = None) -> int:
         args.out.parent.mkdir(parents=True, exist_ok=True)
         args.out.write_text(json.dumps({"command": "python " + " ".join(sys.argv), "machine": machine(),
                                         "load": load_avg(), "rows": rows}, indent=1) + "\n")
-    if args.write is not None:
-        out = soup(args.write, RUNS / f"soup-{args.write:g}" / "checkpoints" / "best")
-        shutil.rmtree(out.parent.parent / "eval", ignore_errors=True)
-        print(f"wrote {out}")
     return 0
 
 
