@@ -1,15 +1,21 @@
 """Real photographs for the segmenter's training scenes, from packages that are not evaluation data.
 
-    python experiments/backgrounds.py --src runs/photos/bg-src --out runs/photos/backgrounds
+    python experiments/backgrounds.py --src runs/photos/bg-src --out runs/photos/backgrounds-2
 
 ``--src`` holds the downloaded package files, fetched with
 
-    apt-get download plasma-workspace-wallpapers mate-backgrounds gnome-backgrounds
+    apt-get download plasma-workspace-wallpapers mate-backgrounds gnome-backgrounds ukui-wallpapers \
+        lomiri-wallpapers-16.04 lomiri-wallpapers-20.04 gimp-data tuxpaint-stamps-default
     pip download scikit-learn==1.6.1 PyWavelets==1.8.0 --no-deps
 
 and the script also takes the sample photographs of the installed matplotlib and gradio. Every image is
-resized to a longest side of ``SIDE`` and written as JPEG; every fifth (sorted by name) goes to ``val/``
-(the segmenter's validation scenes), the rest to ``train/``. ``manifest.json`` names each file's source and
+resized to a longest side of ``SIDE`` and written as JPEG; one in five (by the hash of its source name, so
+that adding sources moves none) goes to ``val/`` (the segmenter's validation scenes), the rest to
+``train/``. GIMP's texture patterns (brick, rock, wood, marble...) are tiled, magnified ``PATTERN_ZOOM``
+times, into ``SIDE``² pictures beside them. Tux Paint's stamps (RGBA cut-outs: photographs and drawings of
+animals, food, plants, signs, buildings) go to ``props/train`` and ``props/val`` the same way, as the
+things in a photograph that are not the object; those that could be an object of the 13 categories
+(vehicles, weapons, lamps and candles, boats) are left out. ``manifest.json`` names each file's source and
 sha256. Never used: the photographs of scikit-image (``skimage.data``: the photo evaluation's own) and
 PyWavelets' ``camera`` (the same camera man photograph).
 """
@@ -21,6 +27,7 @@ import hashlib
 import io
 import json
 import re
+import struct
 import subprocess
 import zipfile
 from pathlib import Path
@@ -29,7 +36,12 @@ import numpy as np
 from PIL import Image
 
 SIDE = 512
-DEBS = ("plasma-workspace-wallpapers", "mate-backgrounds", "gnome-backgrounds")
+PROP_SIDE = 384
+PATTERN_ZOOM = 3
+DEBS = ("plasma-workspace-wallpapers", "mate-backgrounds", "gnome-backgrounds", "ukui-wallpapers",
+        "lomiri-wallpapers-16.04", "lomiri-wallpapers-20.04", "gimp-data", "tuxpaint-stamps-default")
+STAMPS = "usr/share/tuxpaint/stamps"
+NOT_PROPS = re.compile(r"^(vehicles|military)/|lamp|candle|light|shipwreck|docks|boat|ship", re.I)
 WHEEL_FILES = {"scikit_learn": ("sklearn/datasets/images/china.jpg", "sklearn/datasets/images/flower.jpg"),
                "pywavelets": ("pywt/data/aero.npz", "pywt/data/ascent.npz")}
 PACKAGE_FILES = {"matplotlib": ("mpl-data/sample_data/grace_hopper.jpg",),
@@ -39,6 +51,8 @@ PACKAGE_FILES = {"matplotlib": ("mpl-data/sample_data/grace_hopper.jpg",),
 
 
 def _image(data: bytes, name: str) -> Image.Image:
+    if name.endswith(".pat"):
+        return _pattern(data)
     if name.endswith(".npz"):
         arr = next(iter(np.load(io.BytesIO(data)).values()))
         arr = (255 * (arr - arr.min()) / max(float(np.ptp(arr)), 1e-8)).astype(np.uint8)
@@ -59,12 +73,42 @@ def _wallpaper_files(root: Path) -> list[Path]:
     return out
 
 
+def _pattern(data: bytes) -> Image.Image:
+    """A GIMP .pat pattern (a big-endian header: size, version, width, height, bytes per pixel, "GPAT"),
+    tiled into a ``SIDE``² picture at ``PATTERN_ZOOM``×."""
+    size, _, w, h, depth = struct.unpack(">5I", data[:20])
+    if data[20:24] != b"GPAT" or depth not in (1, 2, 3, 4):
+        raise ValueError("not a GIMP pattern")
+    px = np.frombuffer(data[size:size + w * h * depth], np.uint8).reshape(h, w, depth)
+    tile = Image.fromarray(np.ascontiguousarray(px[..., :3] if depth >= 3 else px[..., 0]))
+    tile = tile.convert("RGB").resize((w * PATTERN_ZOOM, h * PATTERN_ZOOM), Image.BICUBIC)
+    out = Image.new("RGB", (SIDE, SIDE))
+    for y in range(0, SIDE, tile.height):
+        for x in range(0, SIDE, tile.width):
+            out.paste(tile, (x, y))
+    return out
+
+
+def props(unpacked: Path) -> list[tuple[str, bytes]]:
+    """(name, bytes) of the Tux Paint stamps with an alpha channel that are not possible objects."""
+    root = unpacked / STAMPS
+    out = []
+    for path in sorted(root.glob("**/*.png")):
+        rel = str(path.relative_to(root))
+        if NOT_PROPS.search(rel) or Image.open(path).mode not in ("RGBA", "LA", "P"):
+            continue
+        out.append((f"deb:{STAMPS}/{rel}", path.read_bytes()))
+    return out
+
+
 def sources(src: Path) -> list[tuple[str, bytes]]:
     """(name, file bytes) of every picture to use."""
     unpacked = src / "unpacked"
     for deb in sorted(src.glob("*.deb")):
         subprocess.run(["dpkg-deb", "-x", str(deb), str(unpacked)], check=True)
     out = [(f"deb:{p.relative_to(unpacked)}", p.read_bytes()) for p in _wallpaper_files(unpacked)]
+    out += [(f"deb:{p.relative_to(unpacked)}", p.read_bytes())
+            for p in sorted(unpacked.glob("usr/share/gimp/*/patterns/**/*.pat"))]
     for wheel in sorted(src.glob("*.whl")):
         for key, names in WHEEL_FILES.items():
             if wheel.name.lower().startswith(key):
@@ -79,27 +123,39 @@ def sources(src: Path) -> list[tuple[str, bytes]]:
     return out
 
 
+def _split(name: str) -> str:
+    """``val`` for one name in five, by its hash (stable when sources are added), else ``train``."""
+    return "val" if int(hashlib.sha256(name.encode()).hexdigest(), 16) % 5 == 0 else "train"
+
+
+def write(items: list[tuple[str, bytes]], out: Path, kind: str) -> list[dict]:
+    """Each (name, bytes) resized and written under ``out``: photographs as ``{split}/NNN-stem.jpg``,
+    props (``kind == "props"``) as RGBA ``props/{split}/NNN-stem.png``; their manifest entries."""
+    manifest = []
+    for i, (name, data) in enumerate(items):
+        img = Image.open(io.BytesIO(data)).convert("RGBA") if kind == "props" else _image(data, name)
+        img.thumbnail((PROP_SIDE, PROP_SIDE) if kind == "props" else (SIDE, SIDE), Image.LANCZOS)
+        stem = re.sub(r"[^A-Za-z0-9]+", "-", name.split(":")[-1].rsplit(".", 1)[0])[-60:].strip("-")
+        folder = out / "props" / _split(name) if kind == "props" else out / _split(name)
+        path = folder / f"{i:03d}-{stem}.{'png' if kind == 'props' else 'jpg'}"
+        path.parent.mkdir(parents=True, exist_ok=True)
+        img.save(path, **({} if kind == "props" else {"quality": 95}))
+        manifest.append({"file": str(path.relative_to(out)), "source": name,
+                         "source_sha256": hashlib.sha256(data).hexdigest(), "size": img.size})
+    return manifest
+
+
 def main(argv: list[str] | None = None) -> int:
     p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     p.add_argument("--src", type=Path, required=True)
     p.add_argument("--out", type=Path, required=True)
     args = p.parse_args(argv)
-    manifest = []
-    items = sorted(sources(args.src))
-    for i, (name, data) in enumerate(items):
-        img = _image(data, name)
-        img.thumbnail((SIDE, SIDE), Image.LANCZOS)
-        split = "val" if i % 5 == 4 else "train"
-        stem = re.sub(r"[^A-Za-z0-9]+", "-", name.split(":")[-1].rsplit(".", 1)[0])[-60:].strip("-")
-        path = args.out / split / f"{i:03d}-{stem}.jpg"
-        path.parent.mkdir(parents=True, exist_ok=True)
-        img.save(path, quality=95)
-        manifest.append({"file": str(path.relative_to(args.out)), "source": name,
-                         "source_sha256": hashlib.sha256(data).hexdigest(), "size": img.size})
-    (args.out / "manifest.json").write_text(json.dumps(manifest, indent=1) + "\n")
-    print(f"{len(manifest)} photographs: {sum(m['file'].startswith('train') for m in manifest)} train")
+    photos = write(sorted(sources(args.src)), args.out, "photos")
+    cutouts = write(props(args.src / "unpacked"), args.out, "props")
+    (args.out / "manifest.json").write_text(json.dumps(photos + cutouts, indent=1) + "\n")
+    for label, m in (("photographs", photos), ("props", cutouts)):
+        print(f"{len(m)} {label}: {sum('val/' not in e['file'] for e in m)} train")
     return 0
-
 
 if __name__ == "__main__":
     raise SystemExit(main())

@@ -193,14 +193,16 @@ def _f(x: float) -> str:
 def tables(record: dict) -> list[str]:
     """The figure tables of docs/photos.md, from the record."""
     models, pri = record["models"], record["priors"]
-    lines = ["| model | set | objects | IoU, photos | IoU, same views clean | photos / clean | "
-             "F-Score, photos / clean | mask IoU | views flagged unsure | refused |",
-             "|---|---|---|---|---|---|---|---|---|---|"]
+    lines = ["| model | set | objects | IoU, photos | IoU, photos with their true masks | "
+             "IoU, same views clean | photos / clean | F-Score, photos / clean | mask IoU | "
+             "views flagged unsure | refused |",
+             "|---|---|---|---|---|---|---|---|---|---|---|"]
     for name, m in models.items():
         for job in PHOTO_JOBS:
             if job in m:
                 s = m[job]["summary"]
-                cells = [name, job, s["objects"], _f(s["iou_photo"]), _f(s["iou_clean"]),
+                true = _f(s["iou_photo_true_masks"]) if "iou_photo_true_masks" in s else "-"
+                cells = [name, job, s["objects"], _f(s["iou_photo"]), true, _f(s["iou_clean"]),
                          _f(s["photo_over_clean"]), f"{_f(s['fscore_photo'])} / {_f(s['fscore_clean'])}",
                          _f(s["mask_iou"]), s["unsure_views"], s["refused"]]
                 lines.append("| " + " | ".join(map(str, cells)) + " |")

@@ -14,10 +14,10 @@ from volt3d.models import create_model, list_models
 
 MODELS = list_models()
 EXPECTED = {"volt", "evolt", "volt_plus", "pix2vox_f", "pix2vox_a", "pix2vox_pp_f", "pix2vox_pp_a", "r2n2",
-            "attsets"}
+            "attsets", "vtt"}
 # Models whose output must not depend on the order of the views (no positional encoding / set fusion).
 PERMUTATION_INVARIANT = {"volt", "evolt", "volt_plus", "attsets", "pix2vox_f", "pix2vox_a", "pix2vox_pp_f",
-                         "pix2vox_pp_a"}
+                         "pix2vox_pp_a", "vtt"}
 ORDER_SENSITIVE = {"r2n2"}
 WITH_ATTENTION = {"volt", "evolt", "volt_plus"}
 # Parameter counts of the paper presets as the papers report them (VolT paper, Table "para"; Pix2Vox-F

@@ -216,9 +216,11 @@ def test_score_objects_scores_photos_and_clean_views_and_a_refusal_scores_zero(s
     objects[1] = {**objects[1], "photos": [noise]}
     rows = photos.score_objects(rec, objects)
     assert 0.0 <= rows[0]["iou_photo"] <= 1.0 and rows[0]["iou_clean"] > 0.2
+    assert rows[0]["iou_photo_true_masks"] > 0.15  # the true mask given: the object is there to see
     assert rows[1]["iou_photo"] == 0.0 and "flat.jpg" in rows[1]["error"]
     s = photos.summary(rows)
     assert s["objects"] == 2 and s["refused"] == 1
+    assert s["iou_photo_true_masks"] == pytest.approx(np.mean([r["iou_photo_true_masks"] for r in rows]))
 
 
 def test_segment_train_writes_a_loadable_segmenter_with_its_curve(tmp_path):
@@ -257,6 +259,40 @@ def test_compose_over_a_photograph_keeps_the_photograph_where_the_object_is_not(
     assert (cover > 0.5).mean() > 0.05
 
 
+def test_props_go_behind_the_object_and_stay_out_of_its_coverage(sample_root):
+    rgba = _render(sample_root)
+    photo = np.full((200, 200, 3), 128, np.uint8)  # a grey photograph
+    prop = np.zeros((60, 60, 4), np.uint8)
+    prop[..., 0], prop[..., 3] = 255, 255  # an opaque red square
+    plain, cover = clutter.compose(rgba, np.random.default_rng(3), 128, background=photo, shadow=0.0)
+    rgb, cover_p = clutter.compose(rgba, np.random.default_rng(3), 128, background=photo, shadow=0.0,
+                                   props=[prop, prop, prop])
+    np.testing.assert_array_equal(cover_p, cover)  # the props are not the object
+    red = (rgb[..., 0].astype(int) - rgb[..., 1] > 80) & (cover < 0.01)
+    assert red.sum() > 0.5 * 0.3 ** 2 * cover.size * 0.3  # some of a square of >= 0.3 of the object's size
+    assert not ((plain[..., 0].astype(int) - plain[..., 1] > 80) & (cover < 0.01)).any()
+    inside = cover > 0.99  # pasted behind the object: none of the red shows through it
+    assert ((rgb[..., 0].astype(int) - rgb[..., 1] > 80) & inside).sum() <= \
+        ((plain[..., 0].astype(int) - plain[..., 1] > 80) & inside).sum()
+
+
+def test_segment_train_reads_props_and_greys_some_photographs(tmp_path):
+    from volt3d.segment_train import read_props, sample, view_files
+
+    assert read_props(tmp_path / "missing") == []
+    (tmp_path / "props").mkdir()
+    Image.new("RGBA", (40, 30), (0, 0, 255, 255)).save(tmp_path / "props" / "a.png")
+    props = read_props(tmp_path / "props")
+    assert len(props) == 1 and props[0].shape == (30, 40, 4)
+    root = gen.generate_dataset(tmp_path / "d", per_category=5, seed=2, categories=["chair"], progress=False)
+    files, rng = view_files([root], "train"), np.random.default_rng(0)
+    green = [np.full((150, 150, 3), (20, 220, 20), np.uint8)]
+    scenes = [sample(files, rng, photos=green, photo_share=1.0, props=props) for _ in range(40)]
+    blue = [((s[..., 2].astype(int) - s[..., 0] > 80) & (c < 0.01)).any() for s, c in scenes]
+    grey = [np.abs(s[c < 0.01] - s[c < 0.01].mean(-1, keepdims=True)).mean() < 12 for s, c in scenes]
+    assert 0 < sum(blue) < 40 and 0 < sum(grey) < 40  # props in some scenes, grey photographs in some
+
+
 def test_segment_train_reads_background_photographs_and_validates_on_the_held_out_ones(tmp_path):
     from volt3d.segment_train import read_backgrounds, train
 
@@ -270,6 +306,10 @@ def test_segment_train_reads_background_photographs_and_validates_on_the_held_ou
     card = train([root], tmp_path / "seg.safetensors", steps=2, batch=2, workers=0, val_every=2,
                  val_samples=4, backgrounds=tmp_path / "bg")
     assert {"val_mask_iou", "val_photo_mask_iou"} <= set(card["curve"][-1]) and card["photo_share"] > 0
+    from volt3d.segment_train import score  # the saved weights score what the run measured, on its sets
+
+    again = score(tmp_path / "seg.safetensors", [root], 0, 4, tmp_path / "bg")
+    assert again == pytest.approx({k: card[k] for k in again}, abs=0.02)
 
 
 def test_reframe_frames_the_chosen_views_like_a_photo_and_leaves_the_others(sample_root):

@@ -110,7 +110,9 @@ def mask_iou(predicted: np.ndarray, truth_png: Path) -> float:
 def score_objects(reconstructor, objects: Sequence[dict[str, Any]]) -> list[dict[str, Any]]:
     """Per object ({"taxonomy_id", "photos": [jpg paths], "masks": [png paths], "clean": [png paths],
     "voxels": path}): IoU at the reconstructor's threshold and F-Score@1 % from the photos and from
-    the clean views, and the mean mask IoU of the segmentation of its photos."""
+    the clean views, and the mean mask IoU of the segmentation of its photos; ``iou_photo_true_masks``:
+    the photos with their true masks given (``--mask``), which parts the segmentation's cost from the
+    camera's."""
     from volt3d.images import ImageError
 
     rows = []
@@ -120,7 +122,8 @@ def score_objects(reconstructor, objects: Sequence[dict[str, Any]]) -> list[dict
         clean = reconstructor.reconstruct(obj["clean"])
         row = {"taxonomy_id": obj["taxonomy_id"], "model_id": obj.get("model_id"),
                "iou_clean": float(metrics.iou(clean, gt, [thr])[0]),
-               "fscore_clean": float(metrics.fscore(clean >= thr, gt > 0.5))}
+               "fscore_clean": float(metrics.fscore(clean >= thr, gt > 0.5)),
+               "iou_photo_true_masks": _with_true_masks(reconstructor, obj, gt)}
         try:
             views = reconstructor.prepare(obj["photos"], warn=False)
         except ImageError as e:  # the user gets no reconstruction: it scores 0
@@ -135,6 +138,17 @@ def score_objects(reconstructor, objects: Sequence[dict[str, Any]]) -> list[dict
                      "mask_sources": sorted({v.mask_source for v in views}),
                      "unsure": sum(v.warning is not None for v in views)})
     return rows
+
+
+def _with_true_masks(reconstructor, obj: dict[str, Any], gt: np.ndarray) -> float:
+    """IoU of the reconstruction from the photos given their true masks; 0 where the tool refuses them."""
+    from volt3d.images import ImageError
+
+    try:
+        probs = reconstructor.reconstruct(obj["photos"], obj["masks"])
+    except ImageError:
+        return 0.0
+    return float(metrics.iou(probs, gt, [reconstructor.threshold])[0])
 
 
 def real_set_objects(set_dir: str | Path, real_root: str | Path | None = None) -> list[dict[str, Any]]:
@@ -180,6 +194,8 @@ def summary(rows: list[dict[str, Any]]) -> dict[str, float]:
     """Means over objects of every figure of :func:`score_objects`."""
     keys = ("iou_photo", "iou_clean", "fscore_photo", "fscore_clean", "mask_iou")
     out = {k: float(np.mean([r[k] for r in rows])) for k in keys}
+    if all("iou_photo_true_masks" in r for r in rows):
+        out["iou_photo_true_masks"] = float(np.mean([r["iou_photo_true_masks"] for r in rows]))
     out["photo_over_clean"] = out["iou_photo"] / max(out["iou_clean"], 1e-8)
     out["objects"] = len(rows)
     out["unsure_views"] = int(sum(r["unsure"] for r in rows))

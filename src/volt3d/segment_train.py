@@ -12,9 +12,14 @@ roots' val objects, mask IoU at 0.5; the best of the validations is saved.
 ``--backgrounds DIR`` (optional) adds photographs: ``DIR/train/*.jpg`` replace the procedural scene in a
 share ``PHOTO`` of the cluttered samples (a random crop, :func:`clutter.photo_crop`; the other objects and
 the shadow are still added), and ``DIR/val/*.jpg`` make a second validation set of as many composites;
-the checkpoint is then the best mean of the two. ``experiments/backgrounds.py`` makes such a folder from
-the wallpapers and sample pictures of some packages; the photographs the photo evaluation uses
-(``volt3d.photos``) must never be among them.
+the checkpoint is then the best mean of the two (``--score WEIGHTS`` prints another segmenter's IoU on
+the same validation sets). A share ``GREY`` of those photographs is made grey (the
+object keeps its colours). When the folder has ``props/train/*.png`` (RGBA cut-outs of things that are not
+objects to reconstruct: animals, food, signs), up to ``MAX_PROPS`` of them are pasted behind the object of
+every cluttered sample (``clutter.compose(props=)``), and ``props/val`` go into the second validation.
+``experiments/backgrounds.py`` makes such a folder from the wallpapers, textures, stamps and sample
+pictures of some packages; the photographs the photo evaluation uses (``volt3d.photos``) must never be
+among them.
 
 Loss: BCE + soft Dice. AdamW, linear warm-up then cosine decay, batch ``--batch`` at ``SIDE``².
 """
@@ -38,6 +43,8 @@ from volt3d.segment import SIDE, SegNet, load, normalise, save
 
 PLAIN = 0.15
 PHOTO = 0.6
+GREY = 0.3
+MAX_PROPS = 3
 VAL_SAMPLES = 256
 
 
@@ -47,6 +54,11 @@ def read_backgrounds(folder: Path) -> list[np.ndarray]:
     if not files:
         raise ValueError(f"{folder}: no .jpg photographs to use as backgrounds")
     return [np.asarray(Image.open(f).convert("RGB")) for f in files]
+
+
+def read_props(folder: Path) -> list[np.ndarray]:
+    """The RGBA cut-outs (uint8) of ``folder/*.png``; none when the folder does not exist."""
+    return [np.asarray(Image.open(f).convert("RGBA")) for f in sorted(Path(folder).glob("*.png"))]
 
 
 def view_files(roots: list[Path], split: str) -> list[Path]:
@@ -75,16 +87,22 @@ def plain_scene(rgba: np.ndarray, rng: np.random.Generator, side: int) -> tuple[
 
 
 def sample(files: list[Path], rng: np.random.Generator, side: int = SIDE,
-           photos: list[np.ndarray] = (), photo_share: float = PHOTO) -> tuple[np.ndarray, np.ndarray]:
+           photos: list[np.ndarray] = (), photo_share: float = PHOTO,
+           props: list[np.ndarray] = ()) -> tuple[np.ndarray, np.ndarray]:
     """One training composite: (rgb uint8 (side, side, 3), coverage float32 (side, side)); over one of
-    ``photos`` with probability ``photo_share`` of the cluttered ones, when there are photos."""
+    ``photos`` with probability ``photo_share`` of the cluttered ones, when there are photos (grey with
+    probability ``GREY``), with 0 to ``MAX_PROPS`` of ``props`` behind the object."""
     pick = rng.choice(len(files), 3, replace=False)
     obj, *others = (read_png_rgba(files[int(i)]) for i in pick)
     if rng.random() < PLAIN:
         rgb, cover = plain_scene(obj, rng, side)
     else:
         photo = photos[int(rng.integers(len(photos)))] if photos and rng.random() < photo_share else None
-        rgb, cover = clutter.compose(obj, rng, side, others, background=photo)
+        if photo is not None and rng.random() < GREY:
+            photo = np.repeat(photo.mean(-1, keepdims=True), 3, -1).astype(np.uint8)
+        extra = [props[int(i)] for i in rng.integers(len(props), size=rng.integers(MAX_PROPS + 1))] \
+            if len(props) else []
+        rgb, cover = clutter.compose(obj, rng, side, others, background=photo, props=extra)
     if rng.random() < 0.5:
         rgb, cover = rgb[:, ::-1], cover[:, ::-1]
     if rng.random() < 0.7:
@@ -95,14 +113,16 @@ def sample(files: list[Path], rng: np.random.Generator, side: int = SIDE,
 class Composites(torch.utils.data.IterableDataset):
     """An endless stream of batches of :func:`sample`, seeded per worker."""
 
-    def __init__(self, files: list[Path], batch: int, seed: int, photos: list[np.ndarray] = ()):
-        self.files, self.batch, self.seed, self.photos = files, batch, seed, photos
+    def __init__(self, files: list[Path], batch: int, seed: int, photos: list[np.ndarray] = (),
+                 props: list[np.ndarray] = ()):
+        self.files, self.batch, self.seed, self.photos, self.props = files, batch, seed, photos, props
 
     def __iter__(self):
         info = torch.utils.data.get_worker_info()
         rng = np.random.default_rng([self.seed, info.id if info else 0])
         while True:
-            yield _stack([sample(self.files, rng, photos=self.photos) for _ in range(self.batch)])
+            yield _stack([sample(self.files, rng, photos=self.photos, props=self.props)
+                          for _ in range(self.batch)])
 
 
 def _stack(pairs: list[tuple[np.ndarray, np.ndarray]]) -> tuple[torch.Tensor, torch.Tensor]:
@@ -137,6 +157,29 @@ def mask_iou(net: SegNet, rgb: torch.Tensor, cover: torch.Tensor, batch: int = 3
     return np.concatenate(out)
 
 
+def validation_sets(roots: list[Path], seed: int, samples: int = VAL_SAMPLES,
+                    backgrounds: Path | None = None) -> dict[str, tuple[torch.Tensor, torch.Tensor]]:
+    """The fixed validation composites of a run of ``seed``: ``val_mask_iou`` (procedural scenes) and,
+    with ``backgrounds``, ``val_photo_mask_iou`` (over its held-out photographs, with its held-out props)."""
+    val_files, rng = view_files(roots, "val"), np.random.default_rng([seed, 99])
+    vals = {"val_mask_iou": _stack([sample(val_files, rng) for _ in range(samples)])}
+    if backgrounds is not None:
+        held_out = read_backgrounds(Path(backgrounds) / "val")
+        props_out = read_props(Path(backgrounds) / "props" / "val")
+        vals["val_photo_mask_iou"] = _stack([sample(val_files, rng, photos=held_out, photo_share=1.0,
+                                                    props=props_out) for _ in range(samples)])
+    return vals
+
+
+def score(weights: Path, roots: list[Path], seed: int, samples: int = VAL_SAMPLES,
+          backgrounds: Path | None = None) -> dict[str, float]:
+    """The mean mask IoU of the segmenter ``weights`` on the validation sets of a run of ``seed``: how a
+    shipped segmenter compares with a new run on the new run's own validation."""
+    net = load(weights).net
+    return {k: round(float(mask_iou(net, *v).mean()), 4)
+            for k, v in validation_sets(roots, seed, samples, backgrounds).items()}
+
+
 def train(roots: list[Path], out: Path, *, steps: int, batch: int = 16, lr: float = 2e-3, seed: int = 0,
           workers: int = 1, minutes: float | None = None, val_every: int = 250,
           val_samples: int = VAL_SAMPLES, init: Path | None = None,
@@ -144,17 +187,13 @@ def train(roots: list[Path], out: Path, *, steps: int, batch: int = 16, lr: floa
     """Train a :class:`SegNet` (from the weights of ``init`` if given); save the best validation's weights
     to ``out``; returns its card (with ``init``'s card as ``started_from``)."""
     torch.manual_seed(seed)
-    train_files, val_files = view_files(roots, "train"), view_files(roots, "val")
+    train_files = view_files(roots, "train")
     photos = read_backgrounds(Path(backgrounds) / "train") if backgrounds is not None else []
-    rng = np.random.default_rng([seed, 99])
-    vals = {"val_mask_iou": _stack([sample(val_files, rng) for _ in range(val_samples)])}
-    if backgrounds is not None:
-        held_out = read_backgrounds(Path(backgrounds) / "val")
-        vals["val_photo_mask_iou"] = _stack([sample(val_files, rng, photos=held_out, photo_share=1.0)
-                                             for _ in range(val_samples)])
+    props = read_props(Path(backgrounds) / "props" / "train") if backgrounds is not None else []
+    vals = validation_sets(roots, seed, val_samples, backgrounds)
     net = load(init).net.train() if init is not None else SegNet()
     opt = torch.optim.AdamW(net.parameters(), lr=lr, weight_decay=1e-4)
-    loader = torch.utils.data.DataLoader(Composites(train_files, batch, seed, photos), batch_size=None,
+    loader = torch.utils.data.DataLoader(Composites(train_files, batch, seed, photos, props), batch_size=None,
                                          num_workers=workers, persistent_workers=workers > 0)
     best, curve, start = -1.0, [], time.time()
     for step, (rgb, cover) in enumerate(loader, 1):
@@ -180,7 +219,8 @@ def train(roots: list[Path], out: Path, *, steps: int, batch: int = 16, lr: floa
                         **ious, "val_samples": val_samples, "batch": batch, "lr": lr,
                         "seed": seed, "data": [str(r) for r in roots], "curve": curve,
                         "backgrounds": None if backgrounds is None else str(backgrounds),
-                        "photo_share": PHOTO if photos else 0.0,
+                        "photo_share": PHOTO if photos else 0.0, "grey_share": GREY if photos else 0.0,
+                        "props": len(props),
                         "started_from": _card(init)}
                 save(net, out, card)
         if done:
@@ -203,7 +243,12 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--init", type=Path, default=None, help="start from these segmenter weights")
     p.add_argument("--backgrounds", type=Path, default=None,
                    help="a folder of photographs: train/*.jpg behind some samples, val/*.jpg validate")
+    p.add_argument("--score", type=Path, default=None,
+                   help="train nothing: print these weights' IoU on the validation sets of --seed")
     a = p.parse_args(argv)
+    if a.score is not None:
+        print(json.dumps(score(a.score, a.data, a.seed, backgrounds=a.backgrounds)))
+        return 0
     train(a.data, a.out, steps=a.steps, batch=a.batch, lr=a.lr, seed=a.seed, workers=a.workers,
           minutes=a.minutes, init=a.init, backgrounds=a.backgrounds)
     return 0

@@ -209,13 +209,16 @@ def photo_crop(photo: np.ndarray, rng: np.random.Generator, h: int, w: int) -> n
 
 def compose(rgba: np.ndarray, rng: np.random.Generator, size: int | tuple[int, int] = 192,
             distractors: Sequence[np.ndarray] = (), *, fill: tuple[float, float] = FILL,
-            shadow: float = 0.7, background: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray]:
+            shadow: float = 0.7, background: np.ndarray | None = None,
+            props: Sequence[np.ndarray] = ()) -> tuple[np.ndarray, np.ndarray]:
     """The object render ``rgba`` (uint8 (H, W, 4)) in a random scene of ``size`` (side or (h, w)):
     returns (rgb uint8 (h, w, 3), coverage float32 (h, w) in [0, 1]). ``distractors``: other RGBA renders
     placed smaller around it (each used with probability 0.6); ``shadow``: the probability of a ground
     shadow. The object's longest side is ``fill`` of the frame's shorter side, drawn uniformly.
     ``background``: a photograph (uint8 (H', W', 3)) to crop the scene from instead of a procedural one
-    (:func:`photo_crop`)."""
+    (:func:`photo_crop`). ``props``: cut-outs of things that are not the object (RGBA uint8: animals, food,
+    signs), each pasted behind it anywhere in the frame at 0.3-1.2 of its size, maybe cut by the frame:
+    the salient things of a photograph, which a segmenter must leave out."""
     h, w = (size, size) if isinstance(size, int) else size
     longest = rng.uniform(*fill) * min(h, w)
     obj = scaled(rgba, longest)
@@ -228,6 +231,10 @@ def compose(rgba: np.ndarray, rng: np.random.Generator, size: int | tuple[int, i
         _flat_shapes(canvas, rng)
     else:
         canvas = photo_crop(background, rng, h, w)
+    for prop in props:
+        cut = scaled(prop, longest * rng.uniform(0.3, 1.2))
+        paste(canvas, cut, int(rng.uniform(-0.3, 1.0) * h - 0.35 * cut.shape[0]),
+              int(rng.uniform(-0.3, 1.0) * w - 0.35 * cut.shape[1]))
     for d in distractors:
         if rng.random() < 0.6:
             small = scaled(d, longest * rng.uniform(0.3, 0.9))

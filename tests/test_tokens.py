@@ -1,0 +1,71 @@
+"""VTT (volt3d.models.tokens): its options, its attention, and where its conv head puts each query cell.
+The battery of tests/test_models.py covers it as every other registered model."""
+
+from __future__ import annotations
+
+import pytest
+import torch
+
+from volt3d.models import create_model
+from volt3d.models.tokens import ConvHead
+
+
+def _views(B: int, M: int, seed: int = 1) -> torch.Tensor:
+    return torch.randn(B, M, 3, 128, 128, generator=torch.Generator().manual_seed(seed))
+
+
+@pytest.mark.parametrize("options", [{"mixing": "joint"}, {"upsample": "linear"}, {"tokens": 1},
+                                     {"tokens": 2, "mixing": "joint", "upsample": "linear"}])
+def test_every_option_keeps_the_output_and_its_view_order_invariance(options):
+    torch.manual_seed(0)
+    model = create_model("vtt", "small", **options).eval()
+    x = _views(1, 5)
+    with torch.no_grad():
+        out, shuffled = model(x), model(x[:, torch.tensor([2, 4, 0, 1, 3])])
+    assert out.shape == (1, 32, 32, 32) and torch.isfinite(out).all()
+    assert (out - shuffled).abs().max() < 1e-4, options
+
+
+def test_attention_scores_per_block_with_rows_that_sum_to_one():
+    model = create_model("vtt", "small").eval()
+    B, M = 2, 5
+    with torch.no_grad():
+        logits, attn = model(_views(B, M), return_attention=True)
+        torch.testing.assert_close(logits, model(_views(B, M)), atol=1e-5, rtol=1e-5)
+    H, T, N = model.cfg.heads, model.cfg.tokens ** 2, model.cfg.num_queries
+    assert len(attn["encoder"]) == model.cfg.enc_layers and len(attn["decoder"]) == model.cfg.dec_layers
+    for s in attn["encoder"]:  # across the views, averaged over a view's cells
+        assert s.shape == (B, H, M, M)
+        torch.testing.assert_close(s.sum(-1), torch.ones(B, H, M))
+    for s in attn["decoder"]:  # every query over every token of every view
+        assert s.shape == (B, H, N, M * T)
+        torch.testing.assert_close(s.sum(-1), torch.ones(B, H, N))
+
+
+def test_conv_head_puts_query_cell_ijk_on_voxel_block_ijk():
+    head = ConvHead(d=16, num_queries=64, widths=(8, 8, 4)).eval()
+    y = torch.randn(1, 64, 16, generator=torch.Generator().manual_seed(0))
+    i, j, k = 1, 3, 2
+    moved = y.clone()
+    moved[0, (i * 4 + j) * 4 + k] += 5.0
+    with torch.no_grad():
+        changed = (head(moved) - head(y)).abs()[0] > 1e-6
+    block = torch.zeros(32, 32, 32, dtype=torch.bool)
+    block[i * 8:(i + 1) * 8, j * 8:(j + 1) * 8, k * 8:(k + 1) * 8] = True
+    assert changed.any() and not (changed & ~block).any()  # the same [x, y, z] layout as stitch()
+
+
+def test_bad_options_are_refused_naming_the_option():
+    with pytest.raises(ValueError, match="mixing"):
+        create_model("vtt", "small", mixing="sideways")
+    with pytest.raises(ValueError, match="upsample"):
+        create_model("vtt", "small", upsample="nearest")
+    with pytest.raises(ValueError, match="conv_widths"):
+        create_model("vtt", "small", conv_widths=(32, 16))
+    with pytest.raises(ValueError, match="tokens"):
+        create_model("vtt", "small", tokens=0)
+
+
+def test_near_evolt_small_in_size():
+    vtt, evolt = (sum(p.numel() for p in create_model(n, "small").parameters()) for n in ("vtt", "evolt"))
+    assert 0.8 < vtt / evolt < 1.25, (vtt, evolt)
