@@ -149,7 +149,9 @@ def cmd_report(args) -> int:
     _RECORD[0] = args.record
     record = _record()
     record.update(machine=machine(), command="python " + " ".join(sys.argv))
-    models = {"shipped evolt-small": "evolt-small", "retrained": str(args.run / "checkpoints" / "best"),
+    retrained = str(args.run) not in ("", ".")
+    models = {"shipped evolt-small": "evolt-small",
+              **({"retrained": str(args.run / "checkpoints" / "best")} if retrained else {}),
               **dict(a.split("=", 1) for a in args.also)}
     for name, ckpt in models.items():
         shown = ckpt if not Path(ckpt).exists() else os.path.relpath(ckpt, ROOT)
@@ -365,7 +367,8 @@ def main(argv: list[str] | None = None) -> int:
                    help="probability per view of framing a render as a photo is framed (preprocess)")
     t.set_defaults(func=cmd_train)
     r = sub.add_parser("report")
-    r.add_argument("--run", type=Path, default=RUNS / "evolt-small-photo")
+    r.add_argument("--run", type=Path, default=RUNS / "evolt-small-photo",
+                   help="the retrained run to report as 'retrained'; '' reports only evolt-small and --also")
     r.add_argument("--set", type=Path, default=RUNS / "real-on-photos",
                    help="made by `volt3d photos make-real --out runs/photos/real-on-photos`")
     r.add_argument("--per-category", type=int, default=10, help="photo-split test objects per category")

@@ -31,9 +31,9 @@ RECORD = ROOT / "results" / "view-tokens" / "ablation.json"
 ARMS = {
     "evolt": ("evolt", {}),
     "vtt": ("vtt", {}),
-    "vtt, joint attention": ("vtt", {"mixing": "joint"}),
-    "vtt, linear head": ("vtt", {"upsample": "linear"}),
     "vtt, 1 token per view": ("vtt", {"tokens": 1}),
+    "vtt, linear head": ("vtt", {"upsample": "linear"}),
+    "vtt, joint attention": ("vtt", {"mixing": "joint"}),
 }
 
 
