@@ -227,12 +227,15 @@ def _open_the_mask_editor(driver, wait, label: str) -> None:
     from selenium.webdriver.common.by import By
     from selenium.webdriver.support import expected_conditions as ec
 
-    if not driver.find_element(By.ID, "volt3d-mask-pick").is_displayed():
+    picks = driver.find_elements(By.ID, "volt3d-mask-pick")  # a closed accordion may not render it at all
+    if not picks or not picks[0].is_displayed():
         driver.find_element(By.CSS_SELECTOR, "#volt3d-fix button").click()
     box = wait.until(ec.visibility_of_element_located((By.CSS_SELECTOR, "#volt3d-mask-pick input")))
     if box.get_attribute("value") != label:
         box.click()
-        wait.until(ec.element_to_be_clickable((By.XPATH, f"//ul//li[normalize-space()='{label}']"))).click()
+        # an option's text may hold more than its label (the selected one's check mark)
+        option = (By.XPATH, f"//ul//li[contains(normalize-space(), '{label}')]")
+        wait.until(ec.element_to_be_clickable(option)).click()
         wait.until(lambda d: box.get_attribute("value") == label)
 
 
