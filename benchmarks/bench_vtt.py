@@ -1,0 +1,65 @@
+"""VTT's reconstruction cost against EVolT-small's, timed in one process (issue 27: ≤ 2× at 24 views).
+
+    .venv/bin/python benchmarks/bench_vtt.py            # -> benchmarks/vtt.json
+
+Both small presets, fp32, batch 1 (one object, as `volt3d reconstruct`), M = 1, 8, 24 views; the model
+forward only (image decoding and masking are the same for both). Weights do not change the cost, so the
+models are freshly built. The two are timed interleaved, each the median of ``REPS`` after warm-up, so
+that load from other processes hits both alike; the load average at start and end is recorded.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import platform
+import statistics
+import time
+from pathlib import Path
+
+import torch
+
+from volt3d.models import create_model
+
+VIEWS = (1, 8, 24)
+REPS = 15
+OUT = Path(__file__).resolve().parent / "vtt.json"
+
+
+def _cpu() -> str:
+    for line in Path("/proc/cpuinfo").read_text().splitlines():
+        if line.startswith("model name"):
+            return line.split(":", 1)[1].strip()
+    return platform.processor()
+
+
+@torch.inference_mode()
+def main() -> int:
+    torch.manual_seed(0)
+    models = {n: create_model(n, "small").eval() for n in ("evolt", "vtt")}
+    load0 = os.getloadavg()
+    rows = {}
+    for m in VIEWS:
+        x = torch.randn(1, m, 3, 128, 128)
+        times: dict[str, list[float]] = {n: [] for n in models}
+        for model in models.values():
+            model(x)  # warm-up
+        for _ in range(REPS):
+            for n, model in models.items():
+                t = time.perf_counter()
+                model(x)
+                times[n].append(time.perf_counter() - t)
+        med = {n: statistics.median(v) * 1000 for n, v in times.items()}
+        rows[str(m)] = {**{f"{n}_ms": round(v, 2) for n, v in med.items()},
+                        "vtt_over_evolt": round(med["vtt"] / med["evolt"], 2)}
+        print(m, rows[str(m)], flush=True)
+    record = {"cpu": _cpu(), "threads": torch.get_num_threads(), "torch": torch.__version__,
+              "load_start": [round(v, 2) for v in load0], "load_end": [round(v, 2) for v in os.getloadavg()],
+              "date": time.strftime("%Y-%m-%d"), "views": rows,
+              "parameters": {n: sum(p.numel() for p in mod.parameters()) for n, mod in models.items()}}
+    OUT.write_text(json.dumps(record, indent=1) + "\n")
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
