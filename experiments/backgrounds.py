@@ -104,7 +104,7 @@ def props(unpacked: Path) -> list[tuple[str, bytes]]:
 def sources(src: Path) -> list[tuple[str, bytes]]:
     """(name, file bytes) of every picture to use."""
     unpacked = src / "unpacked"
-    for deb in sorted(src.glob("*.deb")):
+    for deb in sorted(d for d in src.glob("*.deb") if d.name.split("_")[0] in DEBS):  # only those named
         subprocess.run(["dpkg-deb", "-x", str(deb), str(unpacked)], check=True)
     out = [(f"deb:{p.relative_to(unpacked)}", p.read_bytes()) for p in _wallpaper_files(unpacked)]
     out += [(f"deb:{p.relative_to(unpacked)}", p.read_bytes())
