@@ -87,7 +87,7 @@ def cmd_segmenter(args) -> int:
     out = Path(args.out or SHIPPED)
     card = train([RUNS / "data-photo", RUNS / "data-r2n2"], out, steps=args.steps, minutes=args.minutes,
                  workers=args.workers, lr=args.lr, seed=args.seed, init=args.init,
-                 backgrounds=args.backgrounds)
+                 backgrounds=args.backgrounds, recolour=args.recolour)
     card.update(machine=machine(), load=load_avg(), command="python " + " ".join(sys.argv),
                 data=[os.path.relpath(r, ROOT) for r in (RUNS / "data-photo", RUNS / "data-r2n2")])
     out.with_suffix(".json").write_text(json.dumps(card, indent=1) + "\n")
@@ -356,6 +356,7 @@ def main(argv: list[str] | None = None) -> int:
     s.add_argument("--init", type=Path, default=None, help="continue from these segmenter weights")
     s.add_argument("--backgrounds", type=Path, default=None,
                    help="photographs behind some scenes (experiments/backgrounds.py makes the folder)")
+    s.add_argument("--recolour", type=float, default=0.0, help="share of objects and props recoloured")
     s.set_defaults(func=cmd_segmenter)
     t = sub.add_parser("train")
     t.add_argument("--run", type=Path, default=RUNS / "evolt-small-photo")

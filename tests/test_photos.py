@@ -293,6 +293,44 @@ def test_segment_train_reads_props_and_greys_some_photographs(tmp_path):
     assert 0 < sum(blue) < 40 and 0 < sum(grey) < 40  # props in some scenes, grey photographs in some
 
 
+def test_recolour_keeps_the_alpha_and_the_shading_and_changes_the_colours(sample_root):
+    rgba = _render(sample_root).copy()
+    rgba[..., 1] //= 2  # a purple object: a hue to turn
+    inside = rgba[..., 3] > 8
+    lum = rgba[..., :3].astype(float) @ [0.299, 0.587, 0.114]
+    photo = np.zeros((64, 64, 3), np.uint8)
+    photo[..., 2] = 230  # a blue photograph: its texture makes the object blue
+    for kind in clutter.RECOLOURS:
+        out = clutter.recolour(rgba, np.random.default_rng(4), [photo], kind=kind)
+        assert out.shape == rgba.shape and out.dtype == np.uint8
+        np.testing.assert_array_equal(out[..., 3], rgba[..., 3])
+        new = out[..., :3].astype(float)
+        assert np.abs(new[inside] - rgba[..., :3][inside]).mean() > 3, kind  # new colours
+        if kind != "hue":  # the shading stays: bright parts of the render stay the brighter
+            assert np.corrcoef(new[inside].mean(-1), lum[inside])[0, 1] > 0.5, kind
+    blue = clutter.recolour(rgba, np.random.default_rng(4), [photo], kind="texture")[..., :3][inside]
+    assert (blue[:, 2].astype(int) - blue[:, 0]).mean() > 30
+    grey = clutter.recolour(rgba, np.random.default_rng(4), kind="grey")[..., :3][inside].astype(int)
+    assert np.abs(grey - grey.mean(-1, keepdims=True)).max() <= 1
+    with pytest.raises(ValueError, match="not one of"):
+        clutter.recolour(rgba, np.random.default_rng(0), kind="paint")
+
+
+def test_segment_train_recolours_a_share_of_the_objects(tmp_path):
+    from volt3d.segment_train import sample, view_files
+
+    root = gen.generate_dataset(tmp_path / "d", per_category=5, seed=2, categories=["chair"], progress=False)
+    files = view_files([root], "train")
+    for i in range(4):  # the same scene with the object's own colours (share ~0) and recoloured (share 1)
+        (own, cover), (new, cover_new) = (sample(files, np.random.default_rng(i), recolour=share)
+                                          for share in (1e-9, 1.0))
+        np.testing.assert_array_equal(cover_new, cover)
+        inside = cover > 0.99
+        assert np.abs(own[inside].astype(int) - new[inside]).mean() > 3
+        assert np.abs(own[cover < 0.01].astype(int) - new[cover < 0.01]).mean() < \
+            np.abs(own[inside].astype(int) - new[inside]).mean()
+
+
 def test_segment_train_reads_background_photographs_and_validates_on_the_held_out_ones(tmp_path):
     from volt3d.segment_train import read_backgrounds, train
 
@@ -305,7 +343,8 @@ def test_segment_train_reads_background_photographs_and_validates_on_the_held_ou
     root = gen.generate_dataset(tmp_path / "d", per_category=5, seed=2, categories=["chair"], progress=False)
     card = train([root], tmp_path / "seg.safetensors", steps=2, batch=2, workers=0, val_every=2,
                  val_samples=4, backgrounds=tmp_path / "bg")
-    assert {"val_mask_iou", "val_photo_mask_iou"} <= set(card["curve"][-1]) and card["photo_share"] > 0
+    assert {"val_mask_iou", "val_photo_mask_iou", "val_recolour_mask_iou"} <= set(card["curve"][-1])
+    assert card["photo_share"] > 0
     from volt3d.segment_train import score  # the saved weights score what the run measured, on its sets
 
     again = score(tmp_path / "seg.safetensors", [root], 0, 4, tmp_path / "bg")

@@ -88,12 +88,19 @@ def plain_scene(rgba: np.ndarray, rng: np.random.Generator, side: int) -> tuple[
 
 def sample(files: list[Path], rng: np.random.Generator, side: int = SIDE,
            photos: list[np.ndarray] = (), photo_share: float = PHOTO,
-           props: list[np.ndarray] = ()) -> tuple[np.ndarray, np.ndarray]:
+           props: list[np.ndarray] = (), recolour: float = 0.0) -> tuple[np.ndarray, np.ndarray]:
     """One training composite: (rgb uint8 (side, side, 3), coverage float32 (side, side)); over one of
     ``photos`` with probability ``photo_share`` of the cluttered ones, when there are photos (grey with
-    probability ``GREY``), with 0 to ``MAX_PROPS`` of ``props`` behind the object."""
+    probability ``GREY``), with 0 to ``MAX_PROPS`` of ``props`` behind the object. With probability
+    ``recolour`` each of the object, the other objects and the props gets new colours of its own
+    (:func:`clutter.recolour`, textures cropped from ``photos``), drawn from a generator of their own: for
+    one ``rng`` state every ``recolour`` > 0 makes the same scene and coverage."""
     pick = rng.choice(len(files), 3, replace=False)
     obj, *others = (read_png_rgba(files[int(i)]) for i in pick)
+    paint = np.random.default_rng(int(rng.integers(2**63))) if recolour > 0 else None  # the scene stays
+    if paint is not None:
+        obj, *others = (clutter.recolour(x, paint, photos) if paint.random() < recolour else x
+                        for x in [obj, *others])
     if rng.random() < PLAIN:
         rgb, cover = plain_scene(obj, rng, side)
     else:
@@ -102,6 +109,8 @@ def sample(files: list[Path], rng: np.random.Generator, side: int = SIDE,
             photo = np.repeat(photo.mean(-1, keepdims=True), 3, -1).astype(np.uint8)
         extra = [props[int(i)] for i in rng.integers(len(props), size=rng.integers(MAX_PROPS + 1))] \
             if len(props) else []
+        if paint is not None:
+            extra = [clutter.recolour(x, paint, photos) if paint.random() < recolour else x for x in extra]
         rgb, cover = clutter.compose(obj, rng, side, others, background=photo, props=extra)
     if rng.random() < 0.5:
         rgb, cover = rgb[:, ::-1], cover[:, ::-1]
@@ -114,15 +123,16 @@ class Composites(torch.utils.data.IterableDataset):
     """An endless stream of batches of :func:`sample`, seeded per worker."""
 
     def __init__(self, files: list[Path], batch: int, seed: int, photos: list[np.ndarray] = (),
-                 props: list[np.ndarray] = ()):
+                 props: list[np.ndarray] = (), recolour: float = 0.0):
         self.files, self.batch, self.seed, self.photos, self.props = files, batch, seed, photos, props
+        self.recolour = recolour
 
     def __iter__(self):
         info = torch.utils.data.get_worker_info()
         rng = np.random.default_rng([self.seed, info.id if info else 0])
         while True:
-            yield _stack([sample(self.files, rng, photos=self.photos, props=self.props)
-                          for _ in range(self.batch)])
+            yield _stack([sample(self.files, rng, photos=self.photos, props=self.props,
+                                 recolour=self.recolour) for _ in range(self.batch)])
 
 
 def _stack(pairs: list[tuple[np.ndarray, np.ndarray]]) -> tuple[torch.Tensor, torch.Tensor]:
@@ -160,7 +170,9 @@ def mask_iou(net: SegNet, rgb: torch.Tensor, cover: torch.Tensor, batch: int = 3
 def validation_sets(roots: list[Path], seed: int, samples: int = VAL_SAMPLES,
                     backgrounds: Path | None = None) -> dict[str, tuple[torch.Tensor, torch.Tensor]]:
     """The fixed validation composites of a run of ``seed``: ``val_mask_iou`` (procedural scenes) and,
-    with ``backgrounds``, ``val_photo_mask_iou`` (over its held-out photographs, with its held-out props)."""
+    with ``backgrounds``, ``val_photo_mask_iou`` (over its held-out photographs, with its held-out props)
+    and ``val_recolour_mask_iou`` (the same, every object and prop recoloured with textures of the
+    held-out photographs: objects that do not look procedural)."""
     val_files, rng = view_files(roots, "val"), np.random.default_rng([seed, 99])
     vals = {"val_mask_iou": _stack([sample(val_files, rng) for _ in range(samples)])}
     if backgrounds is not None:
@@ -168,6 +180,9 @@ def validation_sets(roots: list[Path], seed: int, samples: int = VAL_SAMPLES,
         props_out = read_props(Path(backgrounds) / "props" / "val")
         vals["val_photo_mask_iou"] = _stack([sample(val_files, rng, photos=held_out, photo_share=1.0,
                                                     props=props_out) for _ in range(samples)])
+        vals["val_recolour_mask_iou"] = _stack([
+            sample(val_files, rng, photos=held_out, photo_share=1.0, props=props_out, recolour=1.0)
+            for _ in range(samples)])
     return vals
 
 
@@ -183,7 +198,7 @@ def score(weights: Path, roots: list[Path], seed: int, samples: int = VAL_SAMPLE
 def train(roots: list[Path], out: Path, *, steps: int, batch: int = 16, lr: float = 2e-3, seed: int = 0,
           workers: int = 1, minutes: float | None = None, val_every: int = 250,
           val_samples: int = VAL_SAMPLES, init: Path | None = None,
-          backgrounds: Path | None = None) -> dict:
+          backgrounds: Path | None = None, recolour: float = 0.0) -> dict:
     """Train a :class:`SegNet` (from the weights of ``init`` if given); save the best validation's weights
     to ``out``; returns its card (with ``init``'s card as ``started_from``)."""
     torch.manual_seed(seed)
@@ -193,7 +208,8 @@ def train(roots: list[Path], out: Path, *, steps: int, batch: int = 16, lr: floa
     vals = validation_sets(roots, seed, val_samples, backgrounds)
     net = load(init).net.train() if init is not None else SegNet()
     opt = torch.optim.AdamW(net.parameters(), lr=lr, weight_decay=1e-4)
-    loader = torch.utils.data.DataLoader(Composites(train_files, batch, seed, photos, props), batch_size=None,
+    loader = torch.utils.data.DataLoader(Composites(train_files, batch, seed, photos, props, recolour),
+                                         batch_size=None,
                                          num_workers=workers, persistent_workers=workers > 0)
     best, curve, start = -1.0, [], time.time()
     for step, (rgb, cover) in enumerate(loader, 1):
@@ -220,7 +236,7 @@ def train(roots: list[Path], out: Path, *, steps: int, batch: int = 16, lr: floa
                         "seed": seed, "data": [str(r) for r in roots], "curve": curve,
                         "backgrounds": None if backgrounds is None else str(backgrounds),
                         "photo_share": PHOTO if photos else 0.0, "grey_share": GREY if photos else 0.0,
-                        "props": len(props),
+                        "props": len(props), "recolour_share": recolour,
                         "started_from": _card(init)}
                 save(net, out, card)
         if done:
@@ -243,6 +259,8 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--init", type=Path, default=None, help="start from these segmenter weights")
     p.add_argument("--backgrounds", type=Path, default=None,
                    help="a folder of photographs: train/*.jpg behind some samples, val/*.jpg validate")
+    p.add_argument("--recolour", type=float, default=0.0,
+                   help="the share of objects and props given new colours (clutter.recolour)")
     p.add_argument("--score", type=Path, default=None,
                    help="train nothing: print these weights' IoU on the validation sets of --seed")
     a = p.parse_args(argv)
@@ -250,7 +268,7 @@ def main(argv: list[str] | None = None) -> int:
         print(json.dumps(score(a.score, a.data, a.seed, backgrounds=a.backgrounds)))
         return 0
     train(a.data, a.out, steps=a.steps, batch=a.batch, lr=a.lr, seed=a.seed, workers=a.workers,
-          minutes=a.minutes, init=a.init, backgrounds=a.backgrounds)
+          minutes=a.minutes, init=a.init, backgrounds=a.backgrounds, recolour=a.recolour)
     return 0
 
 

@@ -255,6 +255,47 @@ def compose(rgba: np.ndarray, rng: np.random.Generator, size: int | tuple[int, i
     return (np.clip(canvas, 0, 1) * 255 + 0.5).astype(np.uint8), full
 
 
+RECOLOURS = ("texture", "tint", "hue", "grey")
+
+
+def recolour(rgba: np.ndarray, rng: np.random.Generator, textures: Sequence[np.ndarray] = (),
+             kind: str | None = None) -> np.ndarray:
+    """``rgba`` (uint8 (H, W, 4)) with new surface colours and the same alpha and shading: so that a
+    segmenter cannot tell the object from the rest by the look of procedural renders (muted flat
+    materials), only by its shape. ``kind`` (random when None) is one of ``RECOLOURS``:
+
+    - ``texture``: the render's shading (its luminance over its mean) times a crop of one of ``textures``
+      (uint8 RGB photographs), or of a procedural surface pattern when there are none: wood, fabric,
+      print;
+    - ``tint``: the shading times one random colour, saturated or not;
+    - ``hue``: the colours turned about the grey axis (YIQ) by a random angle and their saturation scaled;
+    - ``grey``: the luminance only, maybe brightened: the untextured white and grey of many models."""
+    kind = str(rng.choice(RECOLOURS)) if kind is None else kind
+    if kind not in RECOLOURS:
+        raise ValueError(f"recolour: kind {kind!r} is not one of {RECOLOURS}")
+    rgb = rgba[..., :3].astype(np.float32) / 255.0
+    lum = rgb @ np.array([0.299, 0.587, 0.114], np.float32)
+    inside = rgba[..., 3] > 8
+    shade = lum / max(float(lum[inside].mean()) if inside.any() else 0.5, 1e-3)
+    h, w = lum.shape
+    if kind == "texture":
+        surface = photo_crop(textures[int(rng.integers(len(textures)))], rng, h, w) if len(textures) else \
+            _texture(rng, *np.mgrid[0:h, 0:w].astype(np.float32) / max(h, w) * rng.uniform(0.3, 2.0))
+        out = surface * shade[..., None] * rng.uniform(0.6, 1.0)
+    elif kind == "tint":
+        out = _colour(rng, grey=rng.uniform(0.0, 0.8))[None, None] * shade[..., None] * rng.uniform(0.4, 0.9)
+    elif kind == "hue":
+        yiq = np.array([[0.299, 0.587, 0.114], [0.596, -0.274, -0.322], [0.211, -0.523, 0.312]], np.float32)
+        a, sat = rng.uniform(0, 2 * np.pi), rng.uniform(0.3, 2.5)
+        turn = np.array([[1, 0, 0], [0, np.cos(a), -np.sin(a)], [0, np.sin(a), np.cos(a)]], np.float32)
+        turn[1:] *= sat
+        out = rgb @ (np.linalg.inv(yiq) @ turn @ yiq).T
+    else:
+        out = np.repeat(lum[..., None], 3, -1) ** rng.uniform(0.5, 1.2)
+    out = (np.clip(out, 0, 1) * 255 + 0.5).astype(np.uint8)
+    return np.concatenate([out, rgba[..., 3:]], -1)
+
+
 def jpeg(rgb: np.ndarray, quality: int) -> np.ndarray:
     """``rgb`` (uint8) after a round trip through JPEG at ``quality``: the blocks and ringing of a photo."""
     buf = io.BytesIO()
