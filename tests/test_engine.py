@@ -176,6 +176,14 @@ def test_overfits_four_objects(tmp_path, model):
     assert results["per_view"]["1"]["iou"] > 0.9 and results["per_view"]["4"]["fscore"] > 0.6
     first = json.loads((run / "metrics.jsonl").read_text().splitlines()[0])
     assert first["loss"] > 2 * json.loads((run / "metrics.jsonl").read_text().splitlines()[-3])["loss"]
+    # no val objects: one threshold given (chosen on another set's val) is the threshold, not the checkpoint's
+    for e in entries:
+        e["val"] = []
+    (root / "ShapeNet.json").write_text(json.dumps(entries))
+    given = evaluation.evaluate(run, root, views=[4], thresholds=[0.4], out=tmp_path / "given", num_workers=0,
+                                fscore_workers=1, progress=False)
+    assert given["threshold"] == 0.4 and given["threshold_source"] == "given"
+    assert given["per_view"]["4"]["iou"] == results["per_view"]["4"]["iou_per_threshold"]["0.4"]
 
 
 def test_gradient_accumulation_matches_the_large_batch(data, tmp_path):

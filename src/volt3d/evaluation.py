@@ -80,7 +80,9 @@ def evaluate(checkpoint: str | Path, data_root: str | Path, split_file: str | Pa
     anything is evaluated, and returns the results.
 
     1. Threshold on val: the sample-weighted mean val IoU at each of ``thresholds`` with ``val_views``
-       views (default max(views)); the argmax is the threshold. The checkpoint is left as it is unless
+       views (default max(views)); the argmax is the threshold. Without val objects: the one threshold
+       of ``thresholds`` where one is given (e.g. one chosen on another set's val), else the checkpoint's
+       (a RuntimeWarning). The checkpoint is left as it is unless
        ``store_threshold`` (``--store-threshold``), which writes it into the checkpoint's ``meta.json``
        (what ``volt3d reconstruct`` and the app apply) and logs the change.
     2. Test, for each M in ``views``, the first M renderings of each object: IoU at the val threshold
@@ -118,6 +120,8 @@ def evaluate(checkpoint: str | Path, data_root: str | Path, split_file: str | Pa
         threshold, val_iou = _val_threshold(model, ShapeNetR2N2(split="val", n_views=val_views, **common),
                                             val_views, thresholds, loader_kw, run_kw, progress)
         source = "val"
+    elif len(thresholds) == 1:  # one threshold given and no val to choose with: that one
+        threshold, source = float(thresholds[0]), "given"
     else:
         warnings.warn(f"no val objects in {split_file or 'the packaged split'}; using the checkpoint's "
                       f"threshold {threshold}", RuntimeWarning, stacklevel=2)
