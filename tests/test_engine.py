@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import json
+import logging
 import math
 import os
 import socket
@@ -130,6 +131,32 @@ def test_init_from_fine_tunes_from_a_checkpoint(data, tmp_path):
     with pytest.raises(ValueError, match=r"init_from .*source.*does not fit this run's model"):
         engine.train(config(data, tmp_path / "other", max_steps=1, model_overrides=other,
                             init_from=str(source / "checkpoints" / "last")))
+
+
+def test_init_partial_starts_another_model_from_the_tensors_that_fit(data, tmp_path, caplog):
+    """init_partial: a VTT starts from an EVolT's CNN trunk (``embedding.trunk.*`` -> ``trunk.*``) and
+    volume decoder (same names); its token blocks, projection and head keep their initialisation."""
+    source = engine.train(config(data, tmp_path / "source", max_steps=3, threads=1))
+    start = weights(source)
+    vtt = {k: TINY[k] for k in ("input_size", "small_channels", "d", "heads", "d_ff", "enc_layers",
+                                "dec_layers")}
+    last = str(source / "checkpoints" / "last")
+    kw = dict(model="vtt", model_overrides=vtt, max_steps=1, threads=1, lr=1e-9, warmup_steps=0)
+    with pytest.raises(ValueError, match="init_partial copies only what fits"):
+        engine.train(config(data, tmp_path / "strict", init_from=last, **kw))
+    with caplog.at_level(logging.INFO, logger="volt3d.engine"):
+        run = engine.train(config(data, tmp_path / "tuned", init_from=last, init_partial=True, **kw))
+    tuned = weights(run)
+    fresh = weights(engine.train(config(data, tmp_path / "fresh", **kw)))
+    copied = [k for k in tuned if k.startswith(("trunk.", "decoder.blocks.")) and "running_" not in k
+              and "num_batches" not in k]
+    assert copied and len(copied) < len(tuned)
+    for k in copied:
+        src = start["embedding." + k] if k.startswith("trunk.") else start[k]
+        torch.testing.assert_close(tuned[k], src, rtol=0, atol=1e-6, msg=lambda m, k=k: f"{k}: {m}")
+    for k in ("proj.weight", "head.out.weight"):
+        torch.testing.assert_close(tuned[k], fresh[k], rtol=0, atol=1e-6, msg=lambda m, k=k: f"{k}: {m}")
+    assert "tensors copied" in caplog.text
 
 
 def test_nonfinite_steps_are_skipped_then_abort(data, tmp_path, monkeypatch):

@@ -80,6 +80,7 @@ class TrainConfig:
     store: str = "auto"  # decoded training data: auto (.volt3d-store beside the run dir) | off | a folder
     seed: int = 0  # seed of the model's initialisation, the data order, views and augmentations
     init_from: str | None = None  # fine-tune: start from this checkpoint's weights (path or shipped name)
+    init_partial: bool = False  # init_from may be another model: copy only the tensors that fit (name, shape)
     max_nonfinite: int = 5  # abort after this many non-finite steps in a row
     max_bad_samples: int = 20  # distinct unreadable samples skipped (each replaced, logged) before aborting
     log_every: int = 10  # steps between training records in metrics.jsonl

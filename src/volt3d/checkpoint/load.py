@@ -160,22 +160,48 @@ def load_model(path: str | Path, map_location: str | torch.device = "cpu") -> tu
     return model, meta
 
 
-def init_weights(model: nn.Module, path: str | Path) -> dict[str, Any]:
+def init_weights(model: nn.Module, path: str | Path, partial: bool = False) -> dict[str, Any]:
     """Copy the weights of checkpoint ``path`` (a directory, a file or a shipped name) into ``model``: how
     a run fine-tunes (``TrainConfig.init_from``). Only the weights: the optimiser, step and RNG start
     afresh. The checkpoint must be of the same model (name, preset and overrides, so every key and shape
-    fits); otherwise the error names it and both models. Returns the checkpoint's meta."""
+    fits); otherwise the error names it and both models. Returns the checkpoint's meta, with
+    ``init_copied`` / ``init_fresh``: how many of the model's tensors were copied and left as initialised.
+
+    ``partial`` (``TrainConfig.init_partial``): the checkpoint may be of another model; each of the
+    model's tensors takes the checkpoint's tensor of the same name, or else the one whose name ends with
+    ``"." + name`` (another model's wrapper prefix, e.g. EVolT's ``embedding.trunk.*`` for a model's
+    ``trunk.*``; used only where exactly one does), if its shape is the same. Every other tensor keeps its
+    initialisation. A checkpoint that gives none is an error."""
     source, meta = load_model(path)
-    state = source.state_dict()
-    missing, unexpected, shapes = _mismatch(model.state_dict(), state)
-    if missing or unexpected or shapes:
-        raise ValueError(f"init_from {path}: its model {_describe(meta['model'])} does not fit this run's "
-                         f"model: {len(missing)} missing keys {missing[:3]}, {len(unexpected)} unexpected "
-                         f"keys {unexpected[:3]}, {len(shapes)} shape mismatches {shapes[:3]}")
+    state, own = source.state_dict(), model.state_dict()
+    if partial:
+        pairs = _partial_pairs(own, state)
+        if not pairs:
+            raise ValueError(f"init_from {path}: no tensor of its model {_describe(meta['model'])} fits this "
+                             "run's model by name and shape")
+    else:
+        missing, unexpected, shapes = _mismatch(own, state)
+        if missing or unexpected or shapes:
+            raise ValueError(f"init_from {path}: its model {_describe(meta['model'])} does not fit this "
+                             f"run's model: {len(missing)} missing keys {missing[:3]}, {len(unexpected)} "
+                             f"unexpected keys {unexpected[:3]}, {len(shapes)} shape mismatches {shapes[:3]} "
+                             "(init_partial copies only what fits)")
+        pairs = {k: k for k in own}
     with torch.no_grad():
-        for name, tensor in model.state_dict().items():
-            tensor.copy_(state[name])
-    return meta
+        for name, src in pairs.items():
+            own[name].copy_(state[src])
+    return {**meta, "init_copied": len(pairs), "init_fresh": len(own) - len(pairs)}
+
+
+def _partial_pairs(own: dict[str, torch.Tensor], state: dict[str, torch.Tensor]) -> dict[str, str]:
+    """{model key: checkpoint key} of ``init_weights(partial=True)``: the same name, else the one
+    checkpoint name ending with ``"." + name``; the same shape either way."""
+    pairs = {}
+    for name, tensor in own.items():
+        found = [name] if name in state else [k for k in state if k.endswith("." + name)]
+        if len(found) == 1 and state[found[0]].shape == tensor.shape:
+            pairs[name] = found[0]
+    return pairs
 
 
 def load_training_state(path: str | Path, model: nn.Module, optimizer: torch.optim.Optimizer | None = None,
