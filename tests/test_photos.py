@@ -161,6 +161,22 @@ def _on_plain(rgba: np.ndarray, grey: int = 240) -> tuple[np.ndarray, np.ndarray
     return rgb, a[..., 0]
 
 
+def test_the_mirror_image_average_is_mirror_equivariant():
+    """segment.predict(flip=True) of a mirrored image is the mirrored prediction (it is the mean of the
+    image's and its mirror's); an untrained network, not symmetric itself, gives another map without it."""
+    torch.manual_seed(0)
+    net = segment.SegNet().eval()
+    x = torch.randn(2, 3, 64, 96)
+    with torch.inference_mode():
+        both, mirrored = segment.predict(net, x, flip=True), segment.predict(net, x.flip(-1), flip=True)
+        plain = segment.predict(net, x)
+    torch.testing.assert_close(mirrored, both.flip(-1), rtol=0, atol=1e-6)
+    assert both.shape == plain.shape == (2, 1, 64, 96) and (both - plain).abs().max() > 1e-4
+    seg = segment.Segmenter(net, side=96, flip=True)
+    rgb = np.random.default_rng(0).integers(0, 256, (64, 96, 3), dtype=np.uint8)
+    np.testing.assert_allclose(seg.probabilities(rgb[:, ::-1]), seg.probabilities(rgb)[:, ::-1], atol=1e-5)
+
+
 def test_auto_mask_keeps_the_border_matting_on_a_plain_background(sample_root):
     rgb, alpha = _on_plain(_render(sample_root))
     wrong = np.zeros_like(alpha)

@@ -32,6 +32,7 @@ SIDE = 192
 WIDTHS = (16, 32, 48, 64, 96)
 SHIPPED = Path(__file__).resolve().parent / "pretrained" / "segmenter.safetensors"
 MIN_CONFIDENCE = 0.6
+FLIP = True  # average each image's probabilities with its mirror image's (docs/segmenter.md)
 MEAN, STD = (0.485, 0.456, 0.406), (0.229, 0.224, 0.225)
 
 
@@ -81,6 +82,13 @@ def normalise(rgb: torch.Tensor) -> torch.Tensor:
     return (x - mean) / torch.tensor(STD, device=x.device).view(1, 3, 1, 1)
 
 
+def predict(net: SegNet, x: torch.Tensor, flip: bool = False) -> torch.Tensor:
+    """Object probabilities (B, 1, h, w) of normalised images ``x``; ``flip``: averaged with those of the
+    mirror images (mirrored back), a test-time augmentation."""
+    p = torch.sigmoid(net(x))
+    return 0.5 * (p + torch.sigmoid(net(x.flip(-1))).flip(-1)) if flip else p
+
+
 def confidence(prob: np.ndarray) -> tuple[float, str]:
     """How sure a probability map (H, W) is of its object, in [0, 1], and why when it is not."""
     core = prob >= 0.5
@@ -117,9 +125,10 @@ def clean(prob: np.ndarray) -> np.ndarray:
 class Segmenter:
     """``Segmenter()(rgb)`` → (alpha float32 (H, W) in [0, 1], confidence, reason) for an RGB uint8 image."""
 
-    def __init__(self, net: SegNet, side: int = SIDE):
+    def __init__(self, net: SegNet, side: int = SIDE, flip: bool = FLIP):
         self.net = net.eval()
         self.side = int(side)
+        self.flip = bool(flip)
 
     @torch.inference_mode()
     def probabilities(self, rgb: np.ndarray) -> np.ndarray:
@@ -130,7 +139,7 @@ class Segmenter:
         sh, sw = max(32, round(h * k / 32) * 32), max(32, round(w * k / 32) * 32)
         x = torch.from_numpy(np.array(rgb, dtype=np.uint8, copy=True))[None]
         x = F.interpolate(normalise(x), size=(sh, sw), mode="bilinear", antialias=True, align_corners=False)
-        return torch.sigmoid(self.net(x))[0, 0].numpy()
+        return predict(self.net, x, self.flip)[0, 0].numpy()
 
     def __call__(self, rgb: np.ndarray) -> tuple[np.ndarray, float, str]:
         """(alpha float32 (H, W) in [0, 1], confidence, reason) of an RGB uint8 image (H, W, 3): cleaned

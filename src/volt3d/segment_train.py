@@ -39,7 +39,7 @@ from PIL import Image
 
 from volt3d.data.procedural import clutter
 from volt3d.data.r2n2 import load_split, read_png_rgba
-from volt3d.segment import SIDE, SegNet, load, normalise, save
+from volt3d.segment import SIDE, SegNet, load, normalise, predict, save
 
 PLAIN = 0.15
 PHOTO = 0.6
@@ -154,12 +154,14 @@ def loss_fn(logits: torch.Tensor, target: torch.Tensor) -> torch.Tensor:
 
 
 @torch.inference_mode()
-def mask_iou(net: SegNet, rgb: torch.Tensor, cover: torch.Tensor, batch: int = 32) -> np.ndarray:
-    """Per-image IoU of (sigmoid > 0.5) against (coverage > 0.5)."""
+def mask_iou(net: SegNet, rgb: torch.Tensor, cover: torch.Tensor, batch: int = 32,
+             flip: bool = False) -> np.ndarray:
+    """Per-image IoU of (probability > 0.5; ``flip``: averaged with the mirror image's) against
+    (coverage > 0.5)."""
     net.eval()
     out = []
     for i in range(0, len(rgb), batch):
-        pred = net(normalise(rgb[i:i + batch]))[:, 0] > 0
+        pred = predict(net, normalise(rgb[i:i + batch]), flip)[:, 0] > 0.5
         truth = cover[i:i + batch] > 0.5
         inter, union = (pred & truth).sum((1, 2)), (pred | truth).sum((1, 2))
         out.append((inter.float() / union.clamp(min=1).float()).numpy())
@@ -187,11 +189,12 @@ def validation_sets(roots: list[Path], seed: int, samples: int = VAL_SAMPLES,
 
 
 def score(weights: Path, roots: list[Path], seed: int, samples: int = VAL_SAMPLES,
-          backgrounds: Path | None = None) -> dict[str, float]:
-    """The mean mask IoU of the segmenter ``weights`` on the validation sets of a run of ``seed``: how a
-    shipped segmenter compares with a new run on the new run's own validation."""
+          backgrounds: Path | None = None, flip: bool = False) -> dict[str, float]:
+    """The mean mask IoU of the segmenter ``weights`` (``flip``: with the mirror-image average) on the
+    validation sets of a run of ``seed``: how a shipped segmenter compares with a new run on the new
+    run's own validation."""
     net = load(weights).net
-    return {k: round(float(mask_iou(net, *v).mean()), 4)
+    return {k: round(float(mask_iou(net, *v, flip=flip).mean()), 4)
             for k, v in validation_sets(roots, seed, samples, backgrounds).items()}
 
 
@@ -263,9 +266,10 @@ def main(argv: list[str] | None = None) -> int:
                    help="the share of objects and props given new colours (clutter.recolour)")
     p.add_argument("--score", type=Path, default=None,
                    help="train nothing: print these weights' IoU on the validation sets of --seed")
+    p.add_argument("--flip", action="store_true", help="with --score: average with the mirror images")
     a = p.parse_args(argv)
     if a.score is not None:
-        print(json.dumps(score(a.score, a.data, a.seed, backgrounds=a.backgrounds)))
+        print(json.dumps(score(a.score, a.data, a.seed, backgrounds=a.backgrounds, flip=a.flip)))
         return 0
     train(a.data, a.out, steps=a.steps, batch=a.batch, lr=a.lr, seed=a.seed, workers=a.workers,
           minutes=a.minutes, init=a.init, backgrounds=a.backgrounds, recolour=a.recolour)
