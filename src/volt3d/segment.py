@@ -131,21 +131,34 @@ class Segmenter:
         self.flip = bool(flip)
 
     @torch.inference_mode()
-    def probabilities(self, rgb: np.ndarray) -> np.ndarray:
-        """Object probabilities (h, w) at the network's resolution: the image's longest side ``side``,
-        both sides rounded to multiples of 32."""
+    def passes(self, rgb: np.ndarray) -> np.ndarray:
+        """Object probabilities (k, h, w) at the network's resolution (the image's longest side ``side``,
+        both sides rounded to multiples of 32): the image's, and with ``flip`` its mirror image's
+        (mirrored back)."""
         h, w = rgb.shape[:2]
         k = self.side / max(h, w)
         sh, sw = max(32, round(h * k / 32) * 32), max(32, round(w * k / 32) * 32)
         x = torch.from_numpy(np.array(rgb, dtype=np.uint8, copy=True))[None]
         x = F.interpolate(normalise(x), size=(sh, sw), mode="bilinear", antialias=True, align_corners=False)
-        return predict(self.net, x, self.flip)[0, 0].numpy()
+        if self.flip:
+            x = torch.cat([x, x.flip(-1)])
+        p = torch.sigmoid(self.net(x))[:, 0]
+        return (torch.stack([p[0], p[1].flip(-1)]) if self.flip else p).numpy()
+
+    def probabilities(self, rgb: np.ndarray) -> np.ndarray:
+        """Object probabilities (h, w) at the network's resolution: the mean of :meth:`passes`."""
+        return self.passes(rgb).mean(0)
 
     def __call__(self, rgb: np.ndarray) -> tuple[np.ndarray, float, str]:
-        """(alpha float32 (H, W) in [0, 1], confidence, reason) of an RGB uint8 image (H, W, 3): cleaned
-        and judged at the network's resolution, then resized to the image's."""
-        small = clean(self.probabilities(rgb))
-        score, reason = confidence(small)
+        """(alpha float32 (H, W) in [0, 1], confidence, reason) of an RGB uint8 image (H, W, 3): the mean
+        of the passes, cleaned at the network's resolution, then resized to the image's. Confidence is
+        judged on each pass (averaging blurs the edges the rule was set on): their mean, with the reason
+        of the less sure one."""
+        maps = self.passes(rgb)
+        small = clean(maps.mean(0))
+        judged = [confidence(clean(m)) for m in maps]
+        score = float(np.mean([c for c, _ in judged]))
+        reason = min(judged)[1]
         alpha = F.interpolate(torch.from_numpy(small)[None, None], size=rgb.shape[:2], mode="bilinear",
                               align_corners=False)[0, 0].numpy()
         return alpha, score, reason
