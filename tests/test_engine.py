@@ -144,7 +144,7 @@ def test_init_partial_starts_another_model_from_the_tensors_that_fit(data, tmp_p
     kw = dict(model="vtt", model_overrides=vtt, max_steps=1, threads=1, lr=1e-9, warmup_steps=0)
     with pytest.raises(ValueError, match="init_partial copies only what fits"):
         engine.train(config(data, tmp_path / "strict", init_from=last, **kw))
-    with caplog.at_level(logging.INFO, logger="volt3d.engine"):
+    with caplog.at_level(logging.INFO, logger="volt3d"):
         run = engine.train(config(data, tmp_path / "tuned", init_from=last, init_partial=True, **kw))
     tuned = weights(run)
     fresh = weights(engine.train(config(data, tmp_path / "fresh", **kw)))

@@ -111,10 +111,7 @@ class Trainer:
         if resume_from is not None:
             self.state = LoopState(**resume_state(resume_from, self.model, self.step.optimizer, info.device))
         elif cfg.init_from:
-            got = init_weights(self.model, cfg.init_from, partial=cfg.init_partial)
-            if info.main and cfg.init_partial:
-                logger.info("init_from %s: %d tensors copied, %d as initialised", cfg.init_from,
-                         got["init_copied"], got["init_fresh"])
+            init_weights(self.model, cfg.init_from, partial=cfg.init_partial)
         if info.main:
             self.run.mkdir(parents=True, exist_ok=True)
             write_run_files(self.run, to_dict(cfg), command, resume_from is not None)

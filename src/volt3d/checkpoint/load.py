@@ -4,6 +4,7 @@ the model ``create_model`` rebuilds from the meta (see :mod:`volt3d.checkpoint`)
 from __future__ import annotations
 
 import json
+import logging
 from pathlib import Path
 from typing import Any
 
@@ -190,6 +191,9 @@ def init_weights(model: nn.Module, path: str | Path, partial: bool = False) -> d
     with torch.no_grad():
         for name, src in pairs.items():
             own[name].copy_(state[src])
+    if partial:
+        logging.getLogger(__name__).info("init_from %s: %d tensors copied, %d as initialised", path,
+                                         len(pairs), len(own) - len(pairs))
     return {**meta, "init_copied": len(pairs), "init_fresh": len(own) - len(pairs)}
 
 
