@@ -82,11 +82,19 @@ def normalise(rgb: torch.Tensor) -> torch.Tensor:
     return (x - mean) / torch.tensor(STD, device=x.device).view(1, 3, 1, 1)
 
 
+def maps(net: SegNet, x: torch.Tensor, flip: bool = False) -> torch.Tensor:
+    """Object probabilities (k, B, 1, h, w) of normalised images ``x``: k = 1, or with ``flip`` k = 2, the
+    second those of the mirror images (mirrored back), in one batch."""
+    if not flip:
+        return torch.sigmoid(net(x))[None]
+    p = torch.sigmoid(net(torch.cat([x, x.flip(-1)]))).unflatten(0, (2, len(x)))
+    return torch.stack([p[0], p[1].flip(-1)])
+
+
 def predict(net: SegNet, x: torch.Tensor, flip: bool = False) -> torch.Tensor:
     """Object probabilities (B, 1, h, w) of normalised images ``x``; ``flip``: averaged with those of the
     mirror images (mirrored back), a test-time augmentation."""
-    p = torch.sigmoid(net(x))
-    return 0.5 * (p + torch.sigmoid(net(x.flip(-1))).flip(-1)) if flip else p
+    return maps(net, x, flip).mean(0)
 
 
 def confidence(prob: np.ndarray) -> tuple[float, str]:
@@ -140,10 +148,7 @@ class Segmenter:
         sh, sw = max(32, round(h * k / 32) * 32), max(32, round(w * k / 32) * 32)
         x = torch.from_numpy(np.array(rgb, dtype=np.uint8, copy=True))[None]
         x = F.interpolate(normalise(x), size=(sh, sw), mode="bilinear", antialias=True, align_corners=False)
-        if self.flip:
-            x = torch.cat([x, x.flip(-1)])
-        p = torch.sigmoid(self.net(x))[:, 0]
-        return (torch.stack([p[0], p[1].flip(-1)]) if self.flip else p).numpy()
+        return maps(self.net, x, self.flip)[:, 0, 0].numpy()
 
     def probabilities(self, rgb: np.ndarray) -> np.ndarray:
         """Object probabilities (h, w) at the network's resolution: the mean of :meth:`passes`."""
