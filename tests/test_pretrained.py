@@ -103,6 +103,18 @@ def test_the_default_is_a_shipped_interpolation_of_two_shipped_models():
     assert not torch.equal(a[key], b[key])
 
 
+def test_the_default_does_not_depend_on_the_order_of_the_views(fresh):
+    """No view code anywhere (the paper's encoder has no positional encoding): the same views in another
+    order give the same grid, other views another."""
+    model = volt3d.load()
+    images = sorted(fresh[3][1].glob("*.png"))[:5]
+    a = model.reconstruct(images)
+    b = model.reconstruct([images[i] for i in (3, 0, 4, 2, 1)])
+    c = model.reconstruct(images[:2])
+    np.testing.assert_allclose(a, b, atol=1e-4)
+    assert np.abs(a - c).max() > 1e-2  # other views, another grid: the check can fail
+
+
 def test_evaluating_the_shipped_model_leaves_it_unchanged(fresh, tmp_path, monkeypatch):
     """evaluate picks a threshold on the given data's val split; the packaged meta is never rewritten."""
     from volt3d.evaluation import evaluate
