@@ -119,9 +119,11 @@ def cmd_report(args) -> int:
     if args.only:
         return 0
     if "priors" not in record:
+        # the means of the candidate's training objects, the threshold from its val objects, scored on the
+        # test objects the models were scored on
         record["priors"] = {job: {p: round(v[p]["iou"], 4) for p in ("category", "global")} for job, v in (
-            ("v2 test", prior_baselines(RUNS / "data")), ("fresh objects", prior_baselines(RUNS / "data",
-                eval_root=FRESH)), ("real objects", prior_baselines(RUNS / "data", eval_root=REAL)))}
+            (job, prior_baselines(RUNS / "data", eval_root=root)) for job, root in
+            (("v2 test", V2), ("fresh objects", FRESH), ("real objects", REAL)))}
         save_record(args.record, record)
     print("\n".join(tables(record)))
     return 0
