@@ -145,6 +145,27 @@ def test_clean_drops_small_fragments_and_keeps_the_object():
     assert out[20, 20] == pytest.approx(0.9) and out[56, 56] == 0.0
 
 
+def test_refine_draws_in_the_missed_part_of_an_object_of_the_same_colour():
+    """The network found the left half of a red object on a blue and green scene and was unsure of its
+    right half: the image's colour model lifts the right half over 0.5 and keeps the scene below it;
+    with weight 0 the map is the network's, smoothed, and the right half stays out."""
+    rgb = np.zeros((64, 64, 3), np.uint8)
+    rgb[:, :32] = (30, 60, 200)
+    rgb[:, 32:] = (40, 170, 60)
+    rgb[16:48, 16:48] = (200, 30, 30)
+    prob = np.full((64, 64), 0.05, np.float32)
+    prob[16:48, 16:32] = 0.9
+    prob[16:48, 32:48] = 0.3
+    out = segment.refine(rgb, prob)
+    assert out.shape == prob.shape and out.dtype == np.float32
+    assert out[20:44, 36:44].min() > 0.5 and out[20:44, 20:28].min() > 0.8
+    assert out[:10].max() < 0.2 and out[54:].max() < 0.2
+    plain = segment.refine(rgb, prob, weight=0.0)
+    assert plain[20:44, 36:44].max() < 0.5 and plain[:10].max() < 0.1
+    seg = segment.Segmenter(segment.SegNet().eval(), side=64, colour=0.0)
+    assert seg.colour == 0.0 and segment.Segmenter(seg.net).colour == segment.COLOUR > 0
+
+
 class _Fixed:
     """A segmenter that returns a given mask."""
 
@@ -398,3 +419,30 @@ def test_preprocess_reframes_only_when_training():
     red = lambda x: (x[:, 0] > x[:, 1] + 1).float().mean(0)  # noqa: E731 - where the square is
     assert red(test)[:32, :32].mean() > red(test)[32:, 32:].mean()  # as rendered: top-left
     assert red(train)[24:40, 24:40].mean() > 0.9  # framed: centred and large
+
+
+def _fake_root(root: Path, objects: int, views: int = 4) -> Path:
+    """An R2N2-layout root of one category whose renders are empty files (view_files only lists them)."""
+    ids = [f"o{i:03d}" for i in range(objects)]
+    for mid in ids:
+        folder = root / "ShapeNetRendering" / "03001627" / mid / "rendering"
+        folder.mkdir(parents=True)
+        for v in range(views):
+            (folder / f"{v:02d}.png").touch()
+    split = [{"taxonomy_id": "03001627", "taxonomy_name": "chair", "train": ids, "val": [], "test": []}]
+    (root / "ShapeNet.json").write_text(json.dumps(split))
+    return root
+
+
+def test_view_files_gives_each_root_as_many_renders_as_the_first(tmp_path):
+    from volt3d.segment_train import view_files
+
+    small, mid, large = (_fake_root(tmp_path / k, n) for k, n in (("a", 3), ("m", 10), ("b", 30)))
+    files = view_files([mid, large, small], "train")
+    from_large = [f for f in files if f.is_relative_to(large)]
+    from_small = [f for f in files if f.is_relative_to(small)]
+    assert len(files) == 120 and len(from_large) == 40 and len(set(from_large)) == 40
+    assert len({f.parent.parent.name for f in from_large}) > 10  # drawn over the objects, not the first ten
+    assert len(from_small) == 40 and len(set(from_small)) == 12  # repeated: 3 times and 4 of 12 once more
+    assert files[:40] == view_files([mid], "train") and files == view_files([mid, large, small], "train")
+    assert len(view_files([large], "train")) == 120

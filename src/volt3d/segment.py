@@ -10,6 +10,8 @@ photographs the photo evaluation uses; its figures are in ``docs/segmenter.md``.
 The network (:class:`SegNet`) is a U-Net of five stride-2 stages (16–96 channels, batch norm, ReLU):
 it reads the image with its longest side at ``SIDE`` px (both sides rounded to multiples of 32) and
 returns logits at half that resolution, resized bilinearly.
+The mean of the image's and its mirror image's maps is then refined by a colour model of the image's
+own object and background (:func:`refine`).
 
 Confidence (:func:`confidence`): the share of the predicted object that is not in the unsure band
 (0.2 < p < 0.8), times the share of it in its largest connected part, times the share of its outline
@@ -33,6 +35,8 @@ WIDTHS = (16, 32, 48, 64, 96)
 SHIPPED = Path(__file__).resolve().parent / "pretrained" / "segmenter.safetensors"
 MIN_CONFIDENCE = 0.6
 FLIP = True  # average each image's probabilities with its mirror image's (docs/segmenter.md)
+COLOUR = 0.8  # weight of the image's own colour model in refine() (docs/segmenter.md); 0: none
+COLOUR_LEVELS, COLOUR_ROUNDS, COLOUR_BLUR = 8, 2, 1.0
 MEAN, STD = (0.485, 0.456, 0.406), (0.229, 0.224, 0.225)
 
 
@@ -130,25 +134,56 @@ def clean(prob: np.ndarray) -> np.ndarray:
     return np.where(near, prob, 0.0).astype(np.float32)
 
 
+def refine(rgb: np.ndarray, prob: np.ndarray, weight: float = COLOUR, rounds: int = COLOUR_ROUNDS
+           ) -> np.ndarray:
+    """``prob`` (H, W), the network's object probabilities for the image ``rgb`` (uint8 (H, W, 3)), with a
+    colour model of this image's own object and background added, in the manner of GrabCut's iterations
+    (without its graph cut). Each round: colour histograms (``COLOUR_LEVELS`` levels a channel, one count
+    of prior in every bin) of the object and of the background, each pixel weighted by the current
+    probability and by its complement; then ``logit = logit(prob) + weight · log(h_object(c) /
+    h_background(c))`` for each pixel's colour c, smoothed by a Gaussian of ``COLOUR_BLUR`` px. Where the
+    network found part of an object, the rest of it, in the same colours, is drawn in, and background
+    colours it took for the object are pushed out. Chosen on the segmenter's validation composites
+    (``experiments/segmenter_refine.py``), never on the photo evaluation."""
+    levels = COLOUR_LEVELS
+    q = rgb.astype(np.int32) * levels // 256
+    idx = ((q[..., 0] * levels + q[..., 1]) * levels + q[..., 2]).ravel()
+    p = np.clip(prob.astype(np.float64), 1e-4, 1 - 1e-4)
+    base, cur = np.log(p / (1 - p)), p
+    for _ in range(rounds):
+        fg = np.bincount(idx, cur.ravel(), levels ** 3) + 1.0
+        bg = np.bincount(idx, (1 - cur).ravel(), levels ** 3) + 1.0
+        ratio = np.log(fg / fg.sum()) - np.log(bg / bg.sum())
+        logit = ndimage.gaussian_filter(base + weight * ratio[idx].reshape(p.shape), COLOUR_BLUR)
+        cur = 1.0 / (1.0 + np.exp(-logit))
+    return cur.astype(np.float32)
+
+
 class Segmenter:
     """``Segmenter()(rgb)`` → (alpha float32 (H, W) in [0, 1], confidence, reason) for an RGB uint8 image."""
 
-    def __init__(self, net: SegNet, side: int = SIDE, flip: bool = FLIP):
+    def __init__(self, net: SegNet, side: int = SIDE, flip: bool = FLIP, colour: float = COLOUR):
         self.net = net.eval()
         self.side = int(side)
         self.flip = bool(flip)
+        self.colour = float(colour)
 
-    @torch.inference_mode()
-    def passes(self, rgb: np.ndarray) -> np.ndarray:
-        """Object probabilities (k, h, w) at the network's resolution (the image's longest side ``side``,
-        both sides rounded to multiples of 32): the image's, and with ``flip`` its mirror image's
-        (mirrored back)."""
+    def resized(self, rgb: np.ndarray) -> torch.Tensor:
+        """The image (H, W, 3) uint8 as the network reads it: float (1, 3, h, w) in [0, 1], its longest side
+        ``side``, both sides rounded to multiples of 32."""
         h, w = rgb.shape[:2]
         k = self.side / max(h, w)
         sh, sw = max(32, round(h * k / 32) * 32), max(32, round(w * k / 32) * 32)
-        x = torch.from_numpy(np.array(rgb, dtype=np.uint8, copy=True))[None]
-        x = F.interpolate(normalise(x), size=(sh, sw), mode="bilinear", antialias=True, align_corners=False)
-        return maps(self.net, x, self.flip)[:, 0, 0].numpy()
+        x = torch.from_numpy(np.array(rgb, dtype=np.uint8, copy=True))[None].permute(0, 3, 1, 2) / 255.0
+        return F.interpolate(x, size=(sh, sw), mode="bilinear", antialias=True, align_corners=False)
+
+    @torch.inference_mode()
+    def passes(self, rgb: np.ndarray, small: torch.Tensor | None = None) -> np.ndarray:
+        """Object probabilities (k, h, w) at the network's resolution (:meth:`resized`, or ``small`` when
+        given): the image's, and with ``flip`` its mirror image's (mirrored back)."""
+        x = self.resized(rgb) if small is None else small
+        mean, std = (torch.tensor(v).view(1, 3, 1, 1) for v in (MEAN, STD))
+        return maps(self.net, (x - mean) / std, self.flip)[:, 0, 0].numpy()
 
     def probabilities(self, rgb: np.ndarray) -> np.ndarray:
         """Object probabilities (h, w) at the network's resolution: the mean of :meth:`passes`."""
@@ -156,11 +191,16 @@ class Segmenter:
 
     def __call__(self, rgb: np.ndarray) -> tuple[np.ndarray, float, str]:
         """(alpha float32 (H, W) in [0, 1], confidence, reason) of an RGB uint8 image (H, W, 3): the mean
-        of the passes, cleaned at the network's resolution, then resized to the image's. Confidence is
-        judged on each pass (averaging blurs the edges the rule was set on): their mean, with the reason
-        of the less sure one."""
-        maps = self.passes(rgb)
-        small = clean(maps.mean(0))
+        of the passes, refined by the image's colours (:func:`refine`, with ``colour``) and cleaned at the
+        network's resolution, then resized to the image's. Confidence is judged on each pass, unrefined
+        (averaging blurs the edges the rule was set on): their mean, with the reason of the less sure one."""
+        x = self.resized(rgb)
+        maps = self.passes(rgb, x)
+        prob = maps.mean(0)
+        if self.colour > 0:
+            small = (x[0].permute(1, 2, 0).numpy() * 255 + 0.5).astype(np.uint8)
+            prob = refine(small, prob, self.colour)
+        small = clean(prob)
         judged = [confidence(clean(m)) for m in maps]
         score = float(np.mean([c for c, _ in judged]))
         reason = min(judged)[1]

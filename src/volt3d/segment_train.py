@@ -62,16 +62,28 @@ def read_props(folder: Path) -> list[np.ndarray]:
 
 
 def view_files(roots: list[Path], split: str) -> list[Path]:
-    """The render files of every ``split`` object of ``roots`` (R2N2 layout)."""
-    files: list[Path] = []
+    """The render files of every ``split`` object of ``roots`` (R2N2 layout). Each further root gives as
+    many as the first: a larger one's are a fixed random draw over all of its objects' views, a smaller
+    one's are repeated (the last time, a fixed random draw of them), so that a large set of R2N2-camera
+    objects does not outweigh the first root's photo cameras, nor a small set of real meshes vanish."""
+    per_root: list[list[Path]] = []
     for root in roots:
+        files: list[Path] = []
         for entry in load_split(root / "ShapeNet.json"):
             for mid in entry[split]:
                 folder = root / "ShapeNetRendering" / entry["taxonomy_id"] / mid / "rendering"
                 files += sorted(folder.glob("*.png"))
-    if not files:
+        per_root.append(files)
+    if not any(per_root):
         raise ValueError(f"no {split} renders under {', '.join(map(str, roots))}")
-    return files
+    want = len(per_root[0]) or max(len(f) for f in per_root)
+    rng, out = np.random.default_rng(0), list(per_root[0])
+    for files in per_root[1:]:
+        if files:
+            repeats, rest = divmod(want, len(files))
+            draw = np.sort(rng.choice(len(files), rest, replace=False))
+            out += files * repeats + [files[int(i)] for i in draw]
+    return out
 
 
 def plain_scene(rgba: np.ndarray, rng: np.random.Generator, side: int) -> tuple[np.ndarray, np.ndarray]:

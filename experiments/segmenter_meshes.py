@@ -1,0 +1,68 @@
+"""Segmenters on real furniture and vehicle meshes that no segmenter trained or was chosen on: the test
+objects of ``experiments/sweethome.py`` (Sweet Home 3D's models, one in ten by the hash of its id), over
+the held-out photographs and props of ``backgrounds-2`` and in procedural scenes.
+
+    python experiments/sweethome.py --src runs/photos/bg-src --out runs/sweethome
+    python experiments/segmenter_meshes.py --weights stage5=runs/photos/segmenter-5.safetensors \\
+        stage6=runs/photos/segmenter-6.safetensors          # results/segmenter/meshes.json
+
+Each segmenter is run through the user's path (``volt3d.segment.Segmenter``: the mirror average, then the
+colour refinement at ``volt3d.segment.COLOUR`` or, for the ``, no colour`` rows, none; the cleaning) on
+the same composites (``volt3d.segment_train.sample``, seed ``--seed``), thresholded at 0.5.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+from pathlib import Path
+
+import numpy as np
+
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+from common import ROOT, load_avg, machine  # noqa: E402
+
+RUNS = ROOT / "runs"
+OUT = ROOT / "results" / "segmenter" / "meshes.json"
+
+
+def main(argv: list[str] | None = None) -> int:
+    from volt3d.segment import COLOUR, Segmenter, load
+    from volt3d.segment_train import read_backgrounds, read_props, sample, view_files
+
+    p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    p.add_argument("--weights", nargs="+", required=True, metavar="NAME=FILE")
+    p.add_argument("--meshes", type=Path, default=RUNS / "sweethome")
+    p.add_argument("--backgrounds", type=Path, default=RUNS / "photos" / "backgrounds-2")
+    p.add_argument("--samples", type=int, default=256)
+    p.add_argument("--seed", type=int, default=11)
+    a = p.parse_args(argv)
+    files = view_files([a.meshes / "data-photo", a.meshes / "data-r2n2"], "test")
+    photos, props = read_backgrounds(a.backgrounds / "val"), read_props(a.backgrounds / "props" / "val")
+    rng = np.random.default_rng(a.seed)
+    sets = {"over held-out photographs": [sample(files, rng, photos=photos, photo_share=1.0, props=props)
+                                          for _ in range(a.samples)],
+            "procedural scenes": [sample(files, rng) for _ in range(a.samples)]}
+    record = {"machine": machine(), "load": load_avg(), "command": "python " + " ".join(sys.argv),
+              "test objects": len({f.parent.parent.name for f in files}), "samples": a.samples, "rows": {}}
+    for spec in a.weights:
+        name, path = spec.split("=", 1)
+        net = load(path).net
+        for colour, label in ((COLOUR, name), (0.0, f"{name}, no colour")):
+            seg, row = Segmenter(net, colour=colour), {}
+            for key, pairs in sets.items():
+                ious = []
+                for rgb, cover in pairs:
+                    pred, truth = seg(rgb)[0] > 0.5, cover > 0.5
+                    ious.append((pred & truth).sum() / max(int((pred | truth).sum()), 1))
+                row[key] = round(float(np.mean(ious)), 4)
+            record["rows"][label] = row
+            print(label, json.dumps(row), flush=True)
+    OUT.parent.mkdir(parents=True, exist_ok=True)
+    OUT.write_text(json.dumps(record, indent=1) + "\n")
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
