@@ -66,10 +66,20 @@ def save_record(path: Path, record: dict[str, Any]) -> None:
 
 
 def machine() -> dict[str, Any]:
+    """The machine a figure was measured on: the CPU's name, family and model (the same name covers AMD
+    Zen 3 and Zen 5, families 25 and 26), whether it has native bf16 (AVX512-BF16 or AMX), cores, torch."""
     import torch
 
+    info = Path("/proc/cpuinfo")
+    fields: dict[str, str] = {}
+    for line in info.read_text().splitlines() if info.is_file() else []:
+        key, _, value = line.partition(":")
+        fields.setdefault(key.strip(), value.strip())
+    flags = set(fields.get("flags", "").split())
     return {
-        "cpu": platform.processor() or platform.machine(),
+        "cpu": fields.get("model name") or platform.processor() or platform.machine(),
+        "cpu_family": fields.get("cpu family"), "cpu_model": fields.get("model"),
+        "bf16": sorted(flags & {"avx512_bf16", "amx_bf16"}),
         "cores": os.cpu_count(),
         "torch": torch.__version__,
         "date": time.strftime("%Y-%m-%d"),

@@ -173,15 +173,20 @@ def figure(record: dict, path: Path) -> None:
     plt.close(fig)
 
 
+def cpu_name(m: dict) -> str:
+    """The CPU of a ``common.machine`` record, with its family where recorded."""
+    return f"{m.get('cpu', '?')}" + (f", family {m['cpu_family']}" if m.get("cpu_family") else "")
+
+
 def doc(record: dict) -> str:
     """docs/long-compare.md from the record."""
     pri, arms = record["priors"], record["arms"]
-    header = ["arm", "params", "s / step", "steps", "CPU-h"] + [f"IoU {v}" for v in VIEWS] + ["F 24"]
+    header = ["arm", "params", "s / step", "steps", "CPU-h"] + [f"IoU {v}" for v in VIEWS] + ["F 24", "CPU"]
     rows = [[arm, f"{a['parameters'] / 1e6:.2f}M", f"{a['s_per_step']:.2f}", a["steps"],
              f"{a['curve'][-1]['cpu_hours']:.2f}"] + [f"{a['test'][str(v)]['iou']:.3f}" for v in VIEWS]
-            + [f"{a['test']['24']['fscore']:.3f}"] for arm, a in arms.items()]
+            + [f"{a['test']['24']['fscore']:.3f}", cpu_name(a["machine"])] for arm, a in arms.items()]
     rows.append(["priors: category / global", "", "", "", ""] + [""] * (len(VIEWS) - 1)
-                + [f"{pri['test']['category']:.3f} / {pri['test']['global']:.3f}", ""])
+                + [f"{pri['test']['category']:.3f} / {pri['test']['global']:.3f}", "", ""])
     real = [[arm, f"{a['real']['1']['iou']:.3f}", f"{a['real']['24']['iou']:.3f}",
              f"{a['real']['24']['fscore']:.3f}"] for arm, a in arms.items()]
     real.append(["priors: category / global", "",
@@ -196,7 +201,9 @@ def doc(record: dict) -> str:
         "checkpoint is the best of its validations on the 390 val objects, its threshold chosen on them. "
         "Test: the 1,300 "
         "test objects (F-Score@1 % on the first of them, see the record). The shape priors are the mean "
-        "shapes of the same training objects, scored on the same objects.", "",
+        "shapes of the same training objects, scored on the same objects. Seconds per step and CPU-hours "
+        "compare only between arms trained on the same CPU (the last column: AMD's family 25 is Zen 3, 26 "
+        "Zen 5); IoU does not depend on it.", "",
         md_table(header, rows), "",
         "Real objects (`../shared/data/shapenet-r2n2-real`, one per category, scored only, at the threshold "
         "chosen on v2 val):", "",

@@ -483,3 +483,35 @@ def test_the_document_says_why_a_system_did_not_beat_the_category_prior():
     above = summary({812: 0.337, 1404: 0.362}, "max_steps")
     above["iou"]["pix2vox_a"][24] = 0.45
     assert "Why a system" not in _against_priors(above, ["volt", "pix2vox_a"], 24)
+
+
+def _arm(model: str, seed: int, iou1: float, iou24: float) -> dict:
+    scores = {"1": {"iou": iou1, "fscore": 0.3}, "24": {"iou": iou24, "fscore": 0.4}}
+    return {"model": model, "seed": seed, "steps": 15000, "test": scores, "real": scores,
+            "machine": {"cpu": "AMD EPYC", "cpu_family": "26"}}
+
+
+def test_the_long_comparison_section_answers_c1_against_the_seed_spread(tmp_path):
+    """docs/paper-results.md's section on the long comparison computes C1 from its record: EVolT − VolT
+    against the largest spread of a model's two seeds, and each transformer against AttSets; with one
+    seed each it does not judge, and without a record there is no section."""
+    from volt3d.paper.document import long_training
+
+    path = tmp_path / "long_compare.json"
+    assert long_training(path, 2000) == ""
+    priors = {"test": {"category": 0.40, "global": 0.19}, "real": {"category": 0.39, "global": 0.14}}
+    arms = {"evolt": _arm("evolt", 0, 0.57, 0.70), "volt": _arm("volt", 0, 0.58, 0.72)}
+    path.write_text(json.dumps({"steps": 15000, "arms": arms, "priors": priors}))
+    text = long_training(path, 2000)
+    assert "7.5 times this run's steps" in text and "| evolt | 0 | 15,000 | 0.570 | 0.700 |" in text
+    assert "EVolT − VolT = -0.020 IoU" in text and "not judged (one seed each" in text
+    assert "not measured yet (the AttSets arm" in text
+    arms |= {"evolt-seed1": _arm("evolt", 1, 0.57, 0.704), "volt-seed1": _arm("volt", 1, 0.58, 0.716),
+             "attsets": _arm("attsets", 0, 0.50, 0.65)}
+    path.write_text(json.dumps({"steps": 15000, "arms": arms, "priors": priors}))
+    text = long_training(path, 2000)
+    assert "**C1 at 24 views**: EVolT − VolT = -0.016 IoU (means over 2 and 2 seeds; largest seed spread " \
+           "0.004): reversed." in text
+    assert "**C1 at 1 view**: EVolT − VolT = -0.010 IoU" in text and "reversed" in text
+    assert "**evolt against AttSets**: +0.070 IoU at 1 view, +0.052 at 24 views." in text
+    assert "AMD EPYC, family 26" in text and "0.400 / 0.190" in text

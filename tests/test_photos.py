@@ -166,6 +166,34 @@ def test_refine_draws_in_the_missed_part_of_an_object_of_the_same_colour():
     assert seg.colour == 0.0 and segment.Segmenter(seg.net).colour == segment.COLOUR > 0
 
 
+def test_refine_views_lets_the_other_views_colours_push_out_a_wrong_find():
+    """Three views of a red object over different backgrounds, each with a yellow prop beside it: in two
+    the network found the object; in the third it took the prop for it and was unsure of the object.
+    Alone, the third view's colour model keeps the prop; refined together (shared 1), the red of the other
+    views lifts the object over the prop there. Shared 0 is refine() view by view."""
+    rgbs, probs = [], []
+    for k, back in enumerate([(30, 60, 200), (40, 170, 60), (90, 90, 90)]):
+        rgb = np.zeros((64, 64, 3), np.uint8)
+        rgb[:] = back
+        rgb[8:30, 8:30] = (200, 30, 30)
+        rgb[36:60, 36:60] = (220, 210, 40)
+        prob = np.full((64, 64), 0.05, np.float32)
+        prob[8:30, 8:30] = 0.9 if k < 2 else 0.45
+        prob[36:60, 36:60] = 0.1 if k < 2 else 0.55
+        rgbs.append(rgb)
+        probs.append(prob)
+    alone = segment.refine_views(rgbs, probs, shared=0.0)
+    for a, rgb, prob in zip(alone, rgbs, probs, strict=True):
+        np.testing.assert_allclose(a, segment.refine(rgb, prob), atol=1e-6)
+    together = segment.refine_views(rgbs, probs, shared=1.0)
+    obj, prop = (slice(12, 26), slice(12, 26)), (slice(40, 56), slice(40, 56))
+    assert alone[2][obj].mean() < alone[2][prop].mean()
+    assert together[2][obj].mean() > together[2][prop].mean()
+    assert together[2][obj].mean() > alone[2][obj].mean() and together[2][prop].mean() < alone[2][prop].mean()
+    with pytest.raises(ValueError, match="2 images for 3 probability maps"):
+        segment.refine_views(rgbs[:2], probs)
+
+
 class _Fixed:
     """A segmenter that returns a given mask."""
 
@@ -174,6 +202,51 @@ class _Fixed:
 
     def __call__(self, rgb):
         return self.alpha, self.conf, "test"
+
+
+class _Joint(_Fixed):
+    """A segmenter that returns a given mask and records how it was asked."""
+
+    def __init__(self, alpha, conf=0.95):
+        super().__init__(alpha, conf)
+        self.calls = []
+
+    def __call__(self, rgb):
+        self.calls.append(("alone", 1, None))
+        return super().__call__(rgb)
+
+    def views(self, rgbs, shared=0.0):
+        self.calls.append(("together", len(rgbs), shared))
+        return [super(_Joint, self).__call__(rgb) for rgb in rgbs]
+
+
+def test_the_views_of_one_object_are_segmented_together_and_a_plain_one_alone(tmp_path, monkeypatch):
+    """prepare_views (the user's path) hands the views without masks to the segmenter together, with the
+    shared colour model of masking.SHARED; a view on a plain background keeps the border matting, and a
+    view with its own mask is not segmented; a single view is segmented alone. The real Segmenter with
+    shared 0 gives each view what it gives it alone."""
+    from volt3d.inference import prepare_views
+
+    rng = np.random.default_rng(0)
+    noisy = [rng.integers(0, 256, (96, 96, 3), dtype=np.uint8) for _ in range(2)]
+    rgba = np.zeros((96, 96, 4), np.uint8)
+    rgba[24:72, 30:66] = (200, 40, 40, 255)
+    plain, _ = _on_plain(rgba)
+    cover = np.zeros((96, 96), np.float32)
+    cover[20:76, 20:76] = 1.0
+    fake = _Joint(cover)
+    monkeypatch.setattr(segment, "shipped", lambda: fake)
+    Image.fromarray((cover * 255).astype(np.uint8)).save(tmp_path / "m.png")
+    views = prepare_views([noisy[0], plain, noisy[1], noisy[0]], [None, None, None, tmp_path / "m.png"])
+    assert [v.mask_source for v in views] == ["segmented", "estimated", "segmented", "mask"]
+    assert fake.calls == [("together", 2, masking.SHARED)] and masking.SHARED > 0
+    fake.calls.clear()
+    assert prepare_views(noisy[0])[0].mask_source == "segmented" and fake.calls == [("alone", 1, None)]
+    seg = segment.Segmenter(segment.SegNet().eval(), side=64)
+    for (a, c, r), rgb in zip(seg.views(noisy, shared=0.0), noisy, strict=True):
+        alone = seg(rgb)
+        np.testing.assert_allclose(a, alone[0], atol=1e-6)
+        assert (c, r) == alone[1:]
 
 
 def _on_plain(rgba: np.ndarray, grey: int = 240) -> tuple[np.ndarray, np.ndarray]:

@@ -5,6 +5,7 @@ from __future__ import annotations
 import hashlib
 import json
 import re
+import shutil
 from importlib import resources
 from pathlib import Path
 
@@ -318,6 +319,26 @@ def test_a_few_objects_of_a_large_set_without_the_set(dataset, tmp_path):
     assert all(full[k] == v for k, v in _files(both).items())
 
 
+def test_a_second_writer_of_one_root_is_refused_and_the_first_keeps_its_objects(tmp_path):
+    """While one process writes objects into a root (its lock held), another generate_objects there is
+    refused at once with an error naming the root, and removes nothing; the lock adds no file to the root
+    (its checksum is unchanged), and once released the root can be written again."""
+    from volt3d.fileio import exclusive
+
+    chair = "03001627"
+    out = gen.generate_objects(tmp_path / "root", {chair: [0]}, seed=0, config=gen.V1)
+    before = _files(out, skip=())
+    with exclusive(out, "procedural objects"):
+        with pytest.raises(RuntimeError, match=r"root: another process is writing procedural objects"):
+            gen.generate_objects(out, {chair: [0]}, seed=0, config=gen.V1)
+        with pytest.raises(RuntimeError, match="wait for it to finish"):
+            with exclusive(out, "x"):
+                pass
+    assert _files(out, skip=()) == before
+    shutil.rmtree(out / "ShapeNetVox32")  # an interrupted run: the released root is written again
+    assert _files(gen.generate_objects(out, {chair: [0]}, seed=0, config=gen.V1), skip=()) == before
+
+
 def test_interrupted_run_resumes(tmp_path, monkeypatch):
     reference = _files(
         gen.generate_dataset(tmp_path / "ref", 2, seed=5, categories=SUBSET, progress=False), ()
@@ -394,7 +415,10 @@ V1_OBJECTS = {  # sha256 (first 16 hex digits) of each object's relative paths a
 # Over the same objects in that order: the files other than the PNGs (binvox, metadata, listings),
 # the meshes handed to the renderer, the split file, and volt3d.paper.runner.dataset_checksum.
 V1_NO_PNG = "a422a3d71d31896e590c51ee9ef581f67c2f03474d7f6e2d35ba86fb4fc54be5"
-V1_MESHES = "9d0885e6d0fee1e32e984d2060dc77be0bcc5378c90d108c1e00aec8ef3a748d"
+# The meshes' float bytes depend on the SIMD paths numpy takes: one digest per AVX-512 CPU they were seen on
+# (the first where the bytes were recorded; an AMD EPYC of family 26, Zen 5, which rounds otherwise).
+V1_MESHES = {"9d0885e6d0fee1e32e984d2060dc77be0bcc5378c90d108c1e00aec8ef3a748d": "recorded first",
+             "300f3750025f9fed713210a1ebbf1ff26a80e3acf42dc8e82dc725803bddda2e": "AMD EPYC family 26"}
 V1_SPLIT = "e39b7fa0389baa032c68b47fff5dd4a7989021c057c69110b1ec527af24f563c"
 V1_DATASET = "f9134922571067dfdf2d612209b99771418b1f1f0205f0402427108361b4a30e"
 # The digests above were recorded on a CPU with AVX-512. With AVX2 only (seen on an AMD EPYC, 2026-12-18)
@@ -589,7 +613,10 @@ def test_generator_v1_writes_the_recorded_bytes(dataset):
         assert _mesh_stats(build_shape(t, gen.object_seeds(0, t, i)[0])) == V1_MESH_STATS[f"{t}/{i}"], (t, i)
     avx512 = _avx512()
     if avx512:
-        assert hashlib.sha256(meshes.encode()).hexdigest() == V1_MESHES, "v1 shapes or colours changed"
+        assert hashlib.sha256(meshes.encode()).hexdigest() in V1_MESHES, "v1 shapes or colours changed"
+    # the PNG bytes are exact on the CPU they were recorded on (known by its mesh bytes); elsewhere
+    # rounding moves an edge
+    exact = V1_MESHES.get(hashlib.sha256(meshes.encode()).hexdigest()) == "recorded first"
     assert hashlib.sha256((dataset / "ShapeNet.json").read_bytes()).hexdigest() == V1_SPLIT
     assert not (dataset / gen.GENERATOR_FILE).exists(), "v1 writes no generator.json"
     renderer = Renderer()
@@ -599,10 +626,10 @@ def test_generator_v1_writes_the_recorded_bytes(dataset):
     if not gl.startswith("llvmpipe"):
         pytest.skip(f"PNG bytes were recorded with Mesa llvmpipe (as CI renders), not {gl!r}")
     found = {f"{t}/{i}": _object_digest(dataset, t, gen.model_id(0, t, i))[:16] for t, i in keys}
-    if avx512:
+    if exact:
         assert found == V1_OBJECTS
         assert dataset_checksum(dataset) == V1_DATASET
-    else:  # a change to v1 moves every object; the last-bit rounding of AVX2, one or two edges
+    else:  # a change to v1 moves every object; the last-bit rounding of another CPU, one or two edges
         same = [k for k in found if found[k] == V1_OBJECTS[k]]
         assert len(same) >= 24, f"only {len(same)} of 26 v1 objects keep their PNG bytes"
 

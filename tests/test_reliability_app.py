@@ -110,7 +110,7 @@ def test_a_request_over_its_pixel_budget_is_refused_before_decoding(ckpt, upload
     case = fault("app", "3 images of 137² px each with a budget of 50,000 px per request")
     b = backend(ckpt, tmp_path, max_request_pixels=50_000)
     decoded = []
-    monkeypatch.setattr(app_backend, "prepare_image", lambda *a, **k: decoded.append(a))
+    monkeypatch.setattr(app_backend, "read_view", lambda *a, **k: decoded.append(a))
     with pytest.raises(ValueError) as e:
         b.reconstruct(views(uploads))
     assert "3 images of 0.1 MP in all; the limit per request is 0.1 MP" in case.saw(str(e.value))

@@ -19,7 +19,16 @@ import numpy as np
 
 from volt3d.app_masks import beside, mask_layer, mask_note, short_names
 from volt3d.domains import above, at_least, check_domains
-from volt3d.images import MAX_FILE_BYTES, MAX_PIXELS, ImageError, PreparedView, open_image, prepare_image
+from volt3d.images import (
+    MAX_FILE_BYTES,
+    MAX_PIXELS,
+    ImageError,
+    PreparedView,
+    ReadView,
+    open_image,
+    read_view,
+)
+from volt3d.masking import finish_views
 
 logger = logging.getLogger(__name__)
 
@@ -59,7 +68,7 @@ def image_pixels(path: str) -> int:
     try:
         with Image.open(path) as im:
             return im.width * im.height
-    except Exception:  # noqa: BLE001  (prepare_image reports the real problem with its file name)
+    except Exception:  # noqa: BLE001  (read_view reports the real problem with its file name)
         return 0
 
 
@@ -159,19 +168,29 @@ class AppBackend:
             raise ValueError(f"{len(files)} images of {total / 1e6:.1f} MP in all; the limit per request is "
                              f"{self.limits.max_request_pixels / 1e6:.1f} MP: send fewer or smaller images.")
         deadline = time.monotonic() + self.limits.max_request_seconds
-        views = []
+        reads: list[ReadView | ImageError] = []
         for i, (f, m) in enumerate(zip(files, given, strict=True)):
             try:
-                views.append(prepare_image(f, m, max_pixels=self.limits.max_pixels,
-                                           max_bytes=self.limits.max_bytes, warn=False))
+                reads.append(read_view(f, m, max_pixels=self.limits.max_pixels,
+                                       max_bytes=self.limits.max_bytes))
             except ImageError as e:
                 if not keep_going:
                     raise ValueError(short_names(str(e), named)) from e
-                views.append(ValueError(short_names(str(e), named)))
+                reads.append(e)
             if time.monotonic() > deadline and i + 1 < len(files):
                 raise ValueError(f"preparing the images took longer than this request's "
                                  f"{self.limits.max_request_seconds:g} s budget ({i + 1} of {len(files)} "
                                  "done): send fewer or smaller images.")
+        good = [r for r in reads if not isinstance(r, ImageError)]
+        done = iter(finish_views(good, warn=False))  # the views of one object, segmented together
+        views: list[PreparedView | ValueError] = []
+        for r in reads:
+            v = r if isinstance(r, ImageError) else next(done)
+            if isinstance(v, ImageError):
+                if not keep_going:
+                    raise ValueError(short_names(str(v), named)) from v
+                v = ValueError(short_names(str(v), named))
+            views.append(v)
         return files, views
 
     def reconstruct(self, files: list[str] | None,

@@ -12,8 +12,10 @@ actually is (missing, a file where a folder is expected, a folder where a file i
 
 from __future__ import annotations
 
+import contextlib
 import json
 import os
+from collections.abc import Iterator
 from pathlib import Path
 from typing import Any
 
@@ -112,3 +114,26 @@ def atomic_write_json(path: str | Path, obj: Any, *, indent: int = 2) -> Path:
 
 __all__ = ["atomic_write_bytes", "atomic_write_json", "atomic_write_text", "check_output_dir", "check_path",
            "fsync_dir", "json_bytes", "temporary_path"]
+
+
+@contextlib.contextmanager
+def exclusive(folder: str | os.PathLike, what: str) -> Iterator[None]:
+    """Hold an exclusive lock on the directory ``folder`` (``flock`` on the directory itself: no file is
+    added, so a dataset's checksum does not change) while writing ``what`` into it. A second process that
+    tries meanwhile gets a RuntimeError naming the folder at once, rather than both writing (and removing)
+    the same temporary files. Where the platform has no ``flock`` the lock is skipped."""
+    try:
+        import fcntl
+    except ImportError:  # not POSIX
+        yield
+        return
+    fd = os.open(folder, os.O_RDONLY)
+    try:
+        try:
+            fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
+        except BlockingIOError:
+            raise RuntimeError(f"{folder}: another process is writing {what} there now; wait for it to "
+                               "finish (or stop it), then run this again: it resumes") from None
+        yield
+    finally:
+        os.close(fd)

@@ -322,6 +322,54 @@ def keep_frame(rgba: np.ndarray, *, size: int = FRAME, name: str = "") -> np.nda
     return np.asarray(im.resize((size, size), Image.LANCZOS)) if side != size else np.asarray(im)
 
 
+@dataclasses.dataclass(frozen=True)
+class ReadView:
+    """An image read for :func:`finish_view`: name, RGB uint8 (H, W, 3), size, and its own mask with where
+    it came from ("mask" or "alpha"), or None (it then needs :func:`volt3d.masking.auto_mask`)."""
+
+    name: str
+    rgb: np.ndarray
+    size: tuple[int, int]
+    alpha: np.ndarray | None
+    mask_source: str | None
+
+
+def read_view(source: ImageSource, mask: ImageSource | None = None, *, max_pixels: int = MAX_PIXELS,
+              max_bytes: int = MAX_FILE_BYTES) -> ReadView:
+    """Read one view and its mask (the given one, else the image's alpha, else none yet)."""
+    name = describe(source)
+    im = open_image(source, max_pixels=max_pixels, max_bytes=max_bytes)
+    arr = np.asarray(im)
+    alpha, mask_source = None, None
+    if mask is not None:
+        alpha, mask_source = open_mask(mask, im.size, image_name=name), "mask"
+        if alpha.max() <= 0.5:
+            raise ImageError(f"{describe(mask)}: the mask of {name} is empty (no pixel above 0.5)")
+    elif arr.shape[2] == 4 and arr[..., 3].min() < 250:
+        alpha, mask_source = arr[..., 3].astype(np.float32) / 255.0, "alpha"
+        if not (arr[..., 3] > 127).any():
+            raise ImageError(f"{name}: the image is fully transparent (alpha is 0 everywhere): no object")
+    return ReadView(name, arr[..., :3], im.size, alpha, mask_source)
+
+
+def finish_view(view: ReadView, auto: tuple | None = None, *, size: int = FRAME, fill: float = OBJECT_FILL,
+                framing: str = "auto", warn: bool = True) -> PreparedView:
+    """Matte and frame a :class:`ReadView`; ``auto``: the result of :func:`volt3d.masking.auto_mask` for
+    a view without a mask of its own (its warning is issued here with ``warn``)."""
+    if framing not in ("auto", "crop", "keep"):
+        raise ValueError(f"framing must be 'auto', 'crop' or 'keep', found {framing!r}")
+    alpha, background, confidence, mask_source, message = (
+        (view.alpha, None, 1.0, view.mask_source, None) if view.alpha is not None else auto)
+    if message is not None and warn:
+        warnings.warn(message, BackgroundWarning, stacklevel=3)
+    rgba = matte(view.rgb, alpha, background)
+    if framing == "keep" or (framing == "auto" and mask_source == "alpha" and view.size == (size, size)):
+        rgba = keep_frame(rgba, size=size, name=view.name)
+    else:
+        rgba = frame_object(rgba, size=size, fill=fill, name=view.name)
+    return PreparedView(view.name, rgba, mask_source, confidence, message, alpha)
+
+
 def prepare_image(
     source: ImageSource,
     mask: ImageSource | None = None,
@@ -334,38 +382,18 @@ def prepare_image(
     warn: bool = True,
     segmenter: Any = "shipped",
 ) -> PreparedView:
-    """Read, mask, matte and frame one view (see the module docstring). An unreliable mask
-    estimate issues a :class:`BackgroundWarning` (``warn``) and is reported in the result.
+    """Read, mask, matte and frame one view (see the module docstring): :func:`read_view`, then
+    :func:`volt3d.masking.auto_mask` where it has no mask of its own, then :func:`finish_view`. An
+    unreliable mask estimate issues a :class:`BackgroundWarning` (``warn``) and is reported in the result.
+    Several views of one object: :func:`volt3d.inference.prepare_views`, which segments them together.
 
     framing: "crop" frames the object as described above; "keep" keeps the image's own framing
     (padded square, resized to ``size``); "auto" keeps it for an image that already is a
     ``size``×``size`` render with alpha (an R2N2 view: it then reaches the model exactly as in
     the dataset) and crops otherwise.
     """
-    if framing not in ("auto", "crop", "keep"):
-        raise ValueError(f"framing must be 'auto', 'crop' or 'keep', found {framing!r}")
-    name = describe(source)
-    im = open_image(source, max_pixels=max_pixels, max_bytes=max_bytes)
-    arr = np.asarray(im)
-    rgb = arr[..., :3]
-    background, confidence, message = None, 1.0, None
-    if mask is not None:
-        alpha, mask_source = open_mask(mask, im.size, image_name=name), "mask"
-        if alpha.max() <= 0.5:
-            raise ImageError(f"{describe(mask)}: the mask of {name} is empty (no pixel above 0.5)")
-    elif arr.shape[2] == 4 and arr[..., 3].min() < 250:
-        alpha, mask_source = arr[..., 3].astype(np.float32) / 255.0, "alpha"
-        if not (arr[..., 3] > 127).any():
-            raise ImageError(f"{name}: the image is fully transparent (alpha is 0 everywhere): no object")
-    else:
-        from volt3d.masking import auto_mask
+    view = read_view(source, mask, max_pixels=max_pixels, max_bytes=max_bytes)
+    from volt3d.masking import auto_mask
 
-        alpha, background, confidence, mask_source, message = auto_mask(rgb, name, segmenter)
-        if message is not None and warn:
-            warnings.warn(message, BackgroundWarning, stacklevel=2)
-    rgba = matte(rgb, alpha, background)
-    if framing == "keep" or (framing == "auto" and mask_source == "alpha" and im.size == (size, size)):
-        rgba = keep_frame(rgba, size=size, name=name)
-    else:
-        rgba = frame_object(rgba, size=size, fill=fill, name=name)
-    return PreparedView(name, rgba, mask_source, confidence, message, alpha)
+    auto = auto_mask(view.rgb, view.name, segmenter) if view.alpha is None else None
+    return finish_view(view, auto, size=size, fill=fill, framing=framing, warn=warn)

@@ -29,7 +29,8 @@ from PIL import Image
 from volt3d import DEFAULT_MODEL
 from volt3d.fileio import atomic_write_bytes
 from volt3d.image_sources import ImageError, a_type, is_tensor
-from volt3d.images import FRAME, MAX_PIXELS, OBJECT_FILL, ImageSource, PreparedView, prepare_image
+from volt3d.images import FRAME, MAX_PIXELS, OBJECT_FILL, ImageSource, PreparedView, read_view
+from volt3d.masking import finish_views
 
 MAX_VIEWS = 64
 MESH_FORMATS = (".glb", ".obj", ".ply")
@@ -79,7 +80,8 @@ def prepare_views(images: ImageSource | Sequence[ImageSource],
                   framing: str = "auto", warn: bool = True,
                   max_pixels: int = MAX_PIXELS) -> list[PreparedView]:
     """The M views of one object framed as R2N2 renders: RGBA uint8 (137, 137, 4) each, with how
-    each mask was obtained (:func:`volt3d.images.prepare_image`). ``images``: one image source or a
+    each mask was obtained (:func:`volt3d.images.prepare_image`; the views that need segmenting are
+    segmented together, :func:`volt3d.masking.auto_masks`). ``images``: one image source or a
     list of them (:mod:`volt3d.image_sources`; a stack (M, H, W, C) is M views). ValueError for no
     images, more than ``max_views``, or a mask count that does not match;
     :class:`volt3d.images.ImageError` naming the file (or, for an image that is not a file, its place
@@ -93,15 +95,20 @@ def prepare_views(images: ImageSource | Sequence[ImageSource],
     masks = [None] * len(images) if masks is None else _as_list(masks, "masks")
     if len(masks) != len(images):
         raise ValueError(f"{len(masks)} masks for {len(images)} images: one mask per image, in order")
-    views = []
+    def named(e: ImageError, i: int) -> ImageError:
+        single = len(images) == 1 or isinstance(images[i], str | os.PathLike)
+        return e if single else ImageError(f"image {i + 1} of {len(images)}: {e}")
+
+    reads = []
     for i, (im, m) in enumerate(zip(images, masks, strict=True)):
         try:
-            views.append(prepare_image(im, m, size=FRAME, fill=OBJECT_FILL, framing=framing, warn=warn,
-                                       max_pixels=max_pixels))
+            reads.append(read_view(im, m, max_pixels=max_pixels))
         except ImageError as e:
-            if len(images) == 1 or isinstance(im, str | os.PathLike):
-                raise
-            raise ImageError(f"image {i + 1} of {len(images)}: {e}") from None
+            raise named(e, i) from None
+    views = finish_views(reads, size=FRAME, fill=OBJECT_FILL, framing=framing, warn=warn)
+    for i, v in enumerate(views):
+        if isinstance(v, ImageError):
+            raise named(v, i) from None
     return views
 
 

@@ -13,13 +13,17 @@ from typing import Any
 import numpy as np
 
 from volt3d import segment
-from volt3d.images import MIN_CONFIDENCE, ImageError, estimate_mask
+from volt3d.images import MIN_CONFIDENCE, ImageError, PreparedView, ReadView, estimate_mask, finish_view
 
 PLAIN_CONFIDENCE = 0.9  # a border-colour estimate at least this sure is a plain background: it is used
 
 
-def auto_mask(rgb: np.ndarray, name: str, segmenter: Any = "shipped"
-              ) -> tuple[np.ndarray, np.ndarray | None, float, str, str | None]:
+SHARED = 1.0  # share of the object's colour model pooled over the views segmented together (segmenter.md)
+
+Auto = tuple[np.ndarray, np.ndarray | None, float, str, str | None]
+
+
+def auto_mask(rgb: np.ndarray, name: str, segmenter: Any = "shipped") -> Auto:
     """The mask of an image that has neither alpha nor a user mask: (alpha, background colour or None,
     confidence, mask source, the warning when it is unsure or None).
 
@@ -29,25 +33,68 @@ def auto_mask(rgb: np.ndarray, name: str, segmenter: Any = "shipped"
     the estimate is used, since it knows the background colour, so its matte has no halo (on procedural
     objects on plain backgrounds its mask IoU is 0.921 against the segmenter's 0.870; in clutter it is
     never that confident: docs/photos.md). ImageError when neither finds an object."""
-    est = estimate_mask(rgb)
+    out = auto_masks([rgb], [name], segmenter)[0]
+    if isinstance(out, ImageError):
+        raise out
+    return out
+
+
+def auto_masks(rgbs: list[np.ndarray], names: list[str], segmenter: Any = "shipped",
+               shared: float = SHARED) -> list[Auto | ImageError]:
+    """:func:`auto_mask` for the views of one object: those the segmenter cuts out are segmented together
+    (``Segmenter.views`` with ``shared``: the object's colours pooled over them), the others alone. An
+    image where no object is found gets its :class:`ImageError` in the list."""
     seg = segment.shipped() if isinstance(segmenter, str) else segmenter
-    if seg is not None and est.confidence >= PLAIN_CONFIDENCE and (est.alpha > 0.5).any():
+    ests = [estimate_mask(rgb) for rgb in rgbs]
+    plain = [seg is not None and e.confidence >= PLAIN_CONFIDENCE and bool((e.alpha > 0.5).any())
+             for e in ests]
+    todo = [i for i, p in enumerate(plain) if seg is not None and not p]
+    if len(todo) > 1 and hasattr(seg, "views"):
+        found = dict(zip(todo, seg.views([rgbs[i] for i in todo], shared=shared), strict=True))
+    else:
+        found = {i: seg(rgbs[i]) for i in todo}
+    return [_one(rgb, name, est, found.get(i), is_plain)
+            for i, (rgb, name, est, is_plain) in enumerate(zip(rgbs, names, ests, plain, strict=True))]
+
+
+def _one(rgb: np.ndarray, name: str, est: Any, seg_result: tuple | None, plain: bool) -> Auto | ImageError:
+    if plain:
         return est.alpha, est.background, est.confidence, "estimated", None
-    if seg is not None:
-        alpha, confidence, reason = seg(rgb)
+    if seg_result is not None:
+        alpha, confidence, reason = seg_result
         if not (alpha > 0.5).any():
-            raise ImageError(f"{name}: no object found: the segmenter sees none ({reason}), and the border "
-                             f"colour estimate neither ({est.reason}); give a mask (--mask)")
+            return ImageError(f"{name}: no object found: the segmenter sees none ({reason}), and the border "
+                              f"colour estimate neither ({est.reason}); give a mask (--mask)")
         message = None
         if confidence < segment.MIN_CONFIDENCE:
             message = (f"{name}: the segmentation is unsure ({reason}; confidence {confidence:.2f}); check "
                        "the mask, or give one (--mask) or an RGBA image with alpha")
         return alpha, None, confidence, "segmented", message
     if not (est.alpha > 0.5).any():
-        raise ImageError(f"{name}: no object found against the background ({est.reason})")
+        return ImageError(f"{name}: no object found against the background ({est.reason})")
     message = None
     if est.confidence < MIN_CONFIDENCE:
         message = (f"{name}: the background does not look plain ({est.reason}; confidence "
                    f"{est.confidence:.2f}); the estimated mask is probably wrong: give a mask (--mask) or "
                    "an RGBA image with alpha")
     return est.alpha, est.background, est.confidence, "estimated", message
+
+
+def finish_views(reads: list[ReadView], *, segmenter: Any = "shipped", **frame: Any
+                 ) -> list[PreparedView | ImageError]:
+    """The :class:`ReadView` s of one object's views, masked (those without a mask of their own by
+    :func:`auto_masks`, together), matted and framed (:func:`finish_view` with ``frame``); a view that
+    cannot be gets its :class:`ImageError` in the list."""
+    need = [i for i, r in enumerate(reads) if r.alpha is None]
+    autos = dict(zip(need, auto_masks([reads[i].rgb for i in need], [reads[i].name for i in need],
+                                      segmenter), strict=True))
+    out: list[PreparedView | ImageError] = []
+    for i, read in enumerate(reads):
+        auto = autos.get(i)
+        try:
+            if isinstance(auto, ImageError):
+                raise auto
+            out.append(finish_view(read, auto, **frame))
+        except ImageError as e:
+            out.append(e)
+    return out

@@ -134,6 +134,13 @@ def clean(prob: np.ndarray) -> np.ndarray:
     return np.where(near, prob, 0.0).astype(np.float32)
 
 
+def _colour_index(rgb: np.ndarray) -> np.ndarray:
+    """Each pixel's colour bin (``COLOUR_LEVELS`` levels a channel), flat."""
+    levels = COLOUR_LEVELS
+    q = rgb.astype(np.int32) * levels // 256
+    return ((q[..., 0] * levels + q[..., 1]) * levels + q[..., 2]).ravel()
+
+
 def refine(rgb: np.ndarray, prob: np.ndarray, weight: float = COLOUR, rounds: int = COLOUR_ROUNDS
            ) -> np.ndarray:
     """``prob`` (H, W), the network's object probabilities for the image ``rgb`` (uint8 (H, W, 3)), with a
@@ -144,19 +151,40 @@ def refine(rgb: np.ndarray, prob: np.ndarray, weight: float = COLOUR, rounds: in
     h_background(c))`` for each pixel's colour c, smoothed by a Gaussian of ``COLOUR_BLUR`` px. Where the
     network found part of an object, the rest of it, in the same colours, is drawn in, and background
     colours it took for the object are pushed out. Chosen on the segmenter's validation composites
-    (``experiments/segmenter_refine.py``), never on the photo evaluation."""
-    levels = COLOUR_LEVELS
-    q = rgb.astype(np.int32) * levels // 256
-    idx = ((q[..., 0] * levels + q[..., 1]) * levels + q[..., 2]).ravel()
-    p = np.clip(prob.astype(np.float64), 1e-4, 1 - 1e-4)
-    base, cur = np.log(p / (1 - p)), p
+    (``experiments/segmenter_refine.py``), never on the photo evaluation. One view of
+    :func:`refine_views`."""
+    return refine_views([rgb], [prob], weight, rounds=rounds)[0]
+
+
+def refine_views(rgbs: list[np.ndarray], probs: list[np.ndarray], weight: float = COLOUR,
+                 shared: float = 0.0, rounds: int = COLOUR_ROUNDS) -> list[np.ndarray]:
+    """:func:`refine` for the M views of one object together: the object looks the same in every view and
+    the backgrounds need not, so each view's object histogram is ``(1 - shared)`` of its own and
+    ``shared`` of the mean of all views' (each normalised first, so that every view counts alike); the
+    background histogram stays each view's own. ``shared = 0`` refines each view alone; with one view it
+    is :func:`refine`. Where the network finds the object in most views and something else in one, the
+    colours of the others push the wrong find out."""
+    if len(rgbs) != len(probs):
+        raise ValueError(f"{len(rgbs)} images for {len(probs)} probability maps")
+    bins = COLOUR_LEVELS ** 3
+    idx = [_colour_index(rgb) for rgb in rgbs]
+    base, cur = [], []
+    for prob in probs:
+        p = np.clip(prob.astype(np.float64), 1e-4, 1 - 1e-4)
+        base.append(np.log(p / (1 - p)))
+        cur.append(p)
     for _ in range(rounds):
-        fg = np.bincount(idx, cur.ravel(), levels ** 3) + 1.0
-        bg = np.bincount(idx, (1 - cur).ravel(), levels ** 3) + 1.0
-        ratio = np.log(fg / fg.sum()) - np.log(bg / bg.sum())
-        logit = ndimage.gaussian_filter(base + weight * ratio[idx].reshape(p.shape), COLOUR_BLUR)
-        cur = 1.0 / (1.0 + np.exp(-logit))
-    return cur.astype(np.float32)
+        fg = [np.bincount(i, c.ravel(), bins) + 1.0 for i, c in zip(idx, cur, strict=True)]
+        fg = [f / f.sum() for f in fg]
+        pooled = np.mean(fg, axis=0)
+        nxt = []
+        for i, b, c, f in zip(idx, base, cur, fg, strict=True):
+            bg = np.bincount(i, (1 - c).ravel(), bins) + 1.0
+            ratio = np.log((1 - shared) * f + shared * pooled) - np.log(bg / bg.sum())
+            logit = ndimage.gaussian_filter(b + weight * ratio[i].reshape(b.shape), COLOUR_BLUR)
+            nxt.append(1.0 / (1.0 + np.exp(-logit)))
+        cur = nxt
+    return [c.astype(np.float32) for c in cur]
 
 
 class Segmenter:
@@ -194,19 +222,24 @@ class Segmenter:
         of the passes, refined by the image's colours (:func:`refine`, with ``colour``) and cleaned at the
         network's resolution, then resized to the image's. Confidence is judged on each pass, unrefined
         (averaging blurs the edges the rule was set on): their mean, with the reason of the less sure one."""
-        x = self.resized(rgb)
-        maps = self.passes(rgb, x)
-        prob = maps.mean(0)
+        return self.views([rgb])[0]
+
+    def views(self, rgbs: list[np.ndarray], shared: float = 0.0) -> list[tuple[np.ndarray, float, str]]:
+        """:meth:`__call__` for several views of one object, their colour models refined together
+        (:func:`refine_views` with ``shared``; 0: each alone, as :meth:`__call__`)."""
+        smalls = [self.resized(rgb) for rgb in rgbs]
+        passes = [self.passes(rgb, x) for rgb, x in zip(rgbs, smalls, strict=True)]
+        probs = [m.mean(0) for m in passes]
         if self.colour > 0:
-            small = (x[0].permute(1, 2, 0).numpy() * 255 + 0.5).astype(np.uint8)
-            prob = refine(small, prob, self.colour)
-        small = clean(prob)
-        judged = [confidence(clean(m)) for m in maps]
-        score = float(np.mean([c for c, _ in judged]))
-        reason = min(judged)[1]
-        alpha = F.interpolate(torch.from_numpy(small)[None, None], size=rgb.shape[:2], mode="bilinear",
-                              align_corners=False)[0, 0].numpy()
-        return alpha, score, reason
+            pixels = [(x[0].permute(1, 2, 0).numpy() * 255 + 0.5).astype(np.uint8) for x in smalls]
+            probs = refine_views(pixels, probs, self.colour, shared)
+        out = []
+        for rgb, maps, prob in zip(rgbs, passes, probs, strict=True):
+            judged = [confidence(clean(m)) for m in maps]
+            alpha = F.interpolate(torch.from_numpy(clean(prob))[None, None], size=rgb.shape[:2],
+                                  mode="bilinear", align_corners=False)[0, 0].numpy()
+            out.append((alpha, float(np.mean([c for c, _ in judged])), min(judged)[1]))
+        return out
 
 
 def save(net: SegNet, path: str | Path, card: dict) -> None:

@@ -174,6 +174,70 @@ per run are the most that fit the budget (`volt3d.paper.steps_for_budget`):
 """
 
 
+LONG_VIEWS = ("1", "24")
+
+
+def _arm_iou(arms: dict, model: str, views: str) -> list[float]:
+    return [a["test"][views]["iou"] for a in arms.values() if a["model"] == model]
+
+
+def long_training(path: Path, paper_steps: int) -> str:
+    """The section on the long comparison of issue 27 (``experiments/long_compare.py``: 15,000 steps of
+    batch 16 on the 13,000 v2 training objects) read from its record at ``path``: whether C1 and
+    "transformers beat AttSets" appear with training, computed from its numbers; "" without a record."""
+    import json
+
+    if not path.is_file():
+        return ""
+    rec = json.loads(path.read_text())
+    arms, pri = rec.get("arms") or {}, rec["priors"]
+    rows = [[arm, a["seed"], f"{a['steps']:,}"] + [f"{a['test'][v]['iou']:.3f}" for v in LONG_VIEWS]
+            + [f"{a['test']['24']['fscore']:.3f}", f"{a['real']['24']['iou']:.3f}",
+               a["machine"].get("cpu", "?") + (f", family {a['machine']['cpu_family']}"
+                                               if a["machine"].get("cpu_family") else "")]
+            for arm, a in arms.items()]
+    rows.append(["priors: category / global", "", "", "", f"{pri['test']['category']:.3f} / "
+                 f"{pri['test']['global']:.3f}", "", f"{pri['real']['category']:.3f} / "
+                 f"{pri['real']['global']:.3f}", ""])
+    table = markdown_table(["arm", "seed", "steps", "IoU 1 view", "IoU 24 views", "F 24", "real IoU 24",
+                            "trained on"], rows)
+    lines = []
+    seeds = {m: _arm_iou(arms, m, "24") for m in ("evolt", "volt")}
+    spread = [max(x) - min(x) for x in seeds.values() if len(x) > 1]
+    if all(seeds.values()):
+        eps = max(spread) if spread else None
+        for v in LONG_VIEWS:
+            e, o = _arm_iou(arms, "evolt", v), _arm_iou(arms, "volt", v)
+            delta = sum(e) / len(e) - sum(o) / len(o)
+            verdict = ("not judged (one seed each: no noise measured yet)" if eps is None else
+                       "holds" if delta > eps else "reversed" if delta < -eps else "not shown (within noise)")
+            noise = "" if eps is None else f"; largest seed spread {eps:.3f}"
+            lines.append(f"- **C1 at {v} view{'s' * (v != '1')}**: EVolT − VolT = {delta:+.3f} IoU (means "
+                         f"over {len(e)} and {len(o)} seeds{noise}): {verdict}.")
+    else:
+        lines.append("- **C1**: not measured yet (the VolT or EVolT arm has not finished).")
+    if "attsets" in arms:
+        att = arms["attsets"]["test"]
+        for m in ("evolt", "volt", "vtt"):
+            if any(a["model"] == m for a in arms.values()):
+                d = [f"{sum(_arm_iou(arms, m, v)) / len(_arm_iou(arms, m, v)) - att[v]['iou']:+.3f}"
+                     for v in LONG_VIEWS]
+                lines.append(f"- **{m} against AttSets**: {d[0]} IoU at 1 view, {d[1]} at 24 views.")
+    else:
+        lines.append("- **Transformers against AttSets**: not measured yet (the AttSets arm has not "
+                     "finished).")
+    missing = rec.get("missing") or []
+    return "\n".join([
+        "## With long training (issue 27)", "",
+        f"The same small presets trained {rec['steps']:,} steps of batch 16 on the 13,000 v2 training "
+        "objects (`python experiments/long_compare.py train`, then `report`; "
+        f"[long-compare.md](long-compare.md), `results/long-compare/long_compare.json`), "
+        f"{rec['steps'] / paper_steps:.1f} times this run's "
+        "steps; test on the 1,300 v2 test objects, real IoU on the seven real objects (scored only). The "
+        "answer, computed from that record:",
+        "", table, "", *lines, *([f"Not finished: {', '.join(missing)}."] if missing else []), ""])
+
+
 def _tables(plan: PaperPlan, s: dict, t: dict[str, str]) -> str:
     """Tables 1-3, the priors, the depth ablation, sim-to-real, the noise, the runs, the notes, the figures
     and what differs from the paper."""
@@ -216,6 +280,8 @@ Scored only: no run trained on them or was chosen with them.
 ## Run-to-run noise
 
 {t.get('noise', 'No seed repeat finished.')}
+
+{long_training(Path(plan.results).parent / "long-compare" / "long_compare.json", plan.steps)}
 
 ## Runs
 

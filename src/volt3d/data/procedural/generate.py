@@ -42,7 +42,7 @@ from PIL import Image
 
 from volt3d.data.binvox import write_binvox
 from volt3d.data.camera import camera_from_metadata
-from volt3d.fileio import atomic_write_json
+from volt3d.fileio import atomic_write_json, exclusive
 
 from . import photo
 from .claim import SPLIT_FILE, claim_root
@@ -327,32 +327,31 @@ def _write_all(out: Path, todo: list[Task], *, workers: int,
 
     if int(workers) < 1:
         raise ValueError(f"workers must be >= 1, found {workers}")
-    if (out / TMP_DIR).exists():
-        shutil.rmtree(out / TMP_DIR)
-    total = len(todo) if total is None else total
-    bar = tqdm(total=total, initial=total - len(todo), unit="obj", desc="procedural ShapeNet",
-               disable=not progress)
-    mids = {}
-    try:
-        if workers == 1 or len(todo) <= 1:
-            renderer = Renderer() if todo else None
-            try:
-                for out_s, t, i, *rest in todo:
-                    mids[(t, i)] = write_object(renderer, Path(out_s), t, i, *rest)
-                    bar.update(1)
-            finally:
-                if renderer is not None:
-                    renderer.release()
-        else:
-            Renderer().release()  # fail here, with a clear error, rather than in every worker
-            with mp.get_context("spawn").Pool(min(workers, len(todo)), initializer=_worker_init) as pool:
-                for t, i, mid in pool.imap_unordered(_worker_task, todo, chunksize=1):
-                    mids[(t, i)] = mid
-                    bar.update(1)
-    finally:
-        bar.close()
-    if (out / TMP_DIR).exists():
-        shutil.rmtree(out / TMP_DIR)
+    with exclusive(out, "procedural objects"):
+        shutil.rmtree(out / TMP_DIR, ignore_errors=True)
+        total = len(todo) if total is None else total
+        bar = tqdm(total=total, initial=total - len(todo), unit="obj", desc="procedural ShapeNet",
+                   disable=not progress)
+        mids = {}
+        try:
+            if workers == 1 or len(todo) <= 1:
+                renderer = Renderer() if todo else None
+                try:
+                    for out_s, t, i, *rest in todo:
+                        mids[(t, i)] = write_object(renderer, Path(out_s), t, i, *rest)
+                        bar.update(1)
+                finally:
+                    if renderer is not None:
+                        renderer.release()
+            else:
+                Renderer().release()  # fail here, with a clear error, rather than in every worker
+                with mp.get_context("spawn").Pool(min(workers, len(todo)), initializer=_worker_init) as pool:
+                    for t, i, mid in pool.imap_unordered(_worker_task, todo, chunksize=1):
+                        mids[(t, i)] = mid
+                        bar.update(1)
+        finally:
+            bar.close()
+        shutil.rmtree(out / TMP_DIR, ignore_errors=True)
     return mids
 
 
