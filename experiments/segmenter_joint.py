@@ -97,6 +97,37 @@ def chosen(record: dict) -> str:
                key=lambda s: tuple(float(x.split("=")[1]) for x in s.split(", ")[::-1]))
 
 
+def voxels(views: list[Path]) -> Path:
+    """The voxel file of the object whose render files ``views`` are (R2N2 layout)."""
+    folder = views[0].parent.parent  # ROOT/ShapeNetRendering/TAX/MID
+    return folder.parent.parent.parent / "ShapeNetVox32" / folder.parent.name / folder.name / "model.binvox"
+
+
+def reconstructions(model: str, sets: dict, pool: list[list[Path]], picked, shares) -> dict:
+    """Per share, the IoU of ``model``'s reconstructions from each object's composites through the user's
+    path (``Reconstructor.prepare``: its views segmented together with ``masking.SHARED`` = share, framed,
+    reconstructed) against the object's voxels, at the model's threshold: what a mask is for."""
+    from volt3d import masking, metrics
+    from volt3d.data.binvox import read_binvox
+    from volt3d.inference import load
+
+    rec, out = load(model), {}
+    truth = [read_binvox(voxels(pool[int(i)])).occupancy for i in picked]
+    for share in shares:
+        masking.SHARED, row = share, {}
+        for kind, scenes in sets.items():
+            ious = [float(metrics.iou(rec.predict(rec.model_input(rec.prepare([rgb for rgb, _ in views],
+                                                                             warn=False))), gt,
+                                      [rec.threshold])[0]) for views, gt in zip(scenes, truth, strict=True)]
+            half = len(ious) // 2
+            row[kind] = {"choose": round(float(np.mean(ious[:half])), 4),
+                         "confirm": round(float(np.mean(ious[half:])), 4)}
+        out[f"shared={share}"] = row
+        print(model, share, json.dumps(row), flush=True)
+    masking.SHARED = 1.0
+    return out
+
+
 def main(argv: list[str] | None = None) -> int:
     from volt3d.segment import load
     from volt3d.segment_train import read_backgrounds, read_props
@@ -106,6 +137,9 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--backgrounds", type=Path, default=BACKGROUNDS)
     p.add_argument("--objects", type=int, default=OBJECTS)
     p.add_argument("--out", type=Path, default=OUT)
+    p.add_argument("--reconstruct", default=None, metavar="MODEL",
+                   help="also score MODEL's reconstructions from the composites at each share (the record's "
+                        "'reconstructions'), and choose the share by them")
     args = p.parse_args(argv)
     seg = load()
     pool = objects(args.roots)
@@ -131,6 +165,12 @@ def main(argv: list[str] | None = None) -> int:
         record["grid"][f"weight={weight}, shared={share}"] = row
         print(weight, share, json.dumps(row), flush=True)
     record["chosen"] = chosen(record)
+    if args.reconstruct:
+        from volt3d.segment import COLOUR
+
+        record["reconstructions"] = {"model": args.reconstruct, "views": VIEWS, "weight": COLOUR, "shares":
+                                     reconstructions(args.reconstruct, sets, pool, chosen_objects, SHARES)}
+        record["chosen by the reconstructions"] = chosen({"grid": record["reconstructions"]["shares"]})
     args.out.parent.mkdir(parents=True, exist_ok=True)
     args.out.write_text(json.dumps(record, indent=1) + "\n")
     print("chosen on the first halves:", record["chosen"])

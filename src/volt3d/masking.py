@@ -40,10 +40,11 @@ def auto_mask(rgb: np.ndarray, name: str, segmenter: Any = "shipped") -> Auto:
 
 
 def auto_masks(rgbs: list[np.ndarray], names: list[str], segmenter: Any = "shipped",
-               shared: float = SHARED) -> list[Auto | ImageError]:
+               shared: float | None = None) -> list[Auto | ImageError]:
     """:func:`auto_mask` for the views of one object: those the segmenter cuts out are segmented together
-    (``Segmenter.views`` with ``shared``: the object's colours pooled over them), the others alone. An
-    image where no object is found gets its :class:`ImageError` in the list."""
+    (``Segmenter.views`` with ``shared``, default ``SHARED``: the object's colours pooled over them), the
+    others alone. An image where no object is found gets its :class:`ImageError` in the list."""
+    shared = SHARED if shared is None else shared
     seg = segment.shipped() if isinstance(segmenter, str) else segmenter
     ests = [estimate_mask(rgb) for rgb in rgbs]
     plain = [seg is not None and e.confidence >= PLAIN_CONFIDENCE and bool((e.alpha > 0.5).any())
