@@ -101,8 +101,6 @@ def _scores(r: dict) -> dict:
 
 def evaluate_arm(arm: str, run: Path, args) -> dict:
     """One finished arm's test (every view count of ``VIEWS``) and real-object scores and its curve."""
-    import torch
-
     from volt3d.evaluation import evaluate
     from volt3d.models import create_model
 
@@ -114,7 +112,8 @@ def evaluate_arm(arm: str, run: Path, args) -> dict:
                     fscore_max_objects=args.fscore_objects)
     real = evaluate(best, args.real, views=(1, 24), out=run / "eval-real", thresholds=[test["threshold"]],
                     progress=False)
-    threads = torch.get_num_threads()
+    config = json.loads((run / "config.json").read_text()) if (run / "config.json").is_file() else {}
+    threads = config.get("threads") or os.cpu_count()  # what it trained with (torch's default: every core)
     return {"model": model, "seed": seed, "run": os.path.relpath(run, ROOT),
             "parameters": sum(p.numel() for p in create_model(model, "small").parameters()),
             "steps": stop["step"], "s_per_step": round(stop["profile"]["step"] / stop["step"], 3),
@@ -192,6 +191,11 @@ def doc(record: dict) -> str:
     real.append(["priors: category / global", "",
                  f"{pri['real']['category']:.3f} / {pri['real']['global']:.3f}", ""])
     missing = [a for a in ARMS if a not in arms]
+    best = {v: max(arms, key=lambda a: arms[a]["test"][str(v)]["iou"]) for v in VIEWS}
+    leads = [v for v in VIEWS if best[v] == "vtt"]
+    verdict = (f"Test IoU, the best arm at each view count: {', '.join(f'{v}: {best[v]}' for v in VIEWS)}. "
+               + ("VTT leads every finished arm at every view count." if len(leads) == len(VIEWS) else
+                  f"VTT leads at {len(leads)} of {len(VIEWS)} view counts.") if "vtt" in arms else "")
     return "\n".join([
         "# The long comparison at equal budget (issue 27)", "",
         "Made by `python experiments/fine_tune_v2.py data`, `python experiments/long_compare.py train`, "
@@ -204,7 +208,7 @@ def doc(record: dict) -> str:
         "shapes of the same training objects, scored on the same objects. Seconds per step and CPU-hours "
         "compare only between arms trained on the same CPU (the last column: AMD's family 25 is Zen 3, 26 "
         "Zen 5); IoU does not depend on it.", "",
-        md_table(header, rows), "",
+        md_table(header, rows), "", verdict, "",
         "Real objects (`../shared/data/shapenet-r2n2-real`, one per category, scored only, at the threshold "
         "chosen on v2 val):", "",
         md_table(["arm", "IoU 1 view", "IoU 24 views", "F 24"], real), "",

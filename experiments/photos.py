@@ -224,9 +224,9 @@ def tables(record: dict) -> list[str]:
     return lines
 
 
-def _split_priors(objects) -> dict:
-    """The global and category mean shapes of data-r2n2's training objects, at the thresholds
-    ``prior_baselines`` chose on its val objects, scored on ``objects``."""
+def _split_priors(objects, root: Path | None = None) -> dict:
+    """The global and category mean shapes of the training objects of ``root`` (default data-r2n2), at the
+    thresholds ``prior_baselines`` chose on its val objects, scored on ``objects``."""
     import numpy as np
 
     from volt3d import metrics
@@ -234,7 +234,7 @@ def _split_priors(objects) -> dict:
     from volt3d.data.r2n2 import load_split, split_items, voxel_path
     from volt3d.paper.priors import prior_baselines
 
-    root = RUNS / "data-r2n2"
+    root = RUNS / "data-r2n2" if root is None else Path(root)
     pri = prior_baselines(root)
     items = split_items(load_split(root / "ShapeNet.json"), "train")
     train = np.stack([read_binvox(voxel_path(root, t, m)).occupancy for t, m in items])

@@ -128,6 +128,33 @@ def reconstructions(model: str, sets: dict, pool: list[list[Path]], picked, shar
     return out
 
 
+PHOTO_RUNS = ROOT / "runs" / "photos"
+CONFIGS = ((0.0, 0.2), (1.0, 0.2), (0.0, 1.0), (1.0, 1.0))  # (masking.SHARED, segment.KEEP)
+
+
+def photo_val(model: str, views: tuple[int, ...] = (3, 24)) -> dict:
+    """``model``'s reconstructions from the photos of the procedural photo split's **val** objects (the
+    130 val objects of ``runs/photos/data-photo``: photo cameras in procedural clutter, the photo split's
+    own kind, never its test objects) through the user's path, at each (share, keep) of ``CONFIGS`` and
+    the first ``views`` photos: IoU and mask IoU means (``volt3d.photos.score_objects``)."""
+    from volt3d import masking, segment
+    from volt3d.inference import load
+    from volt3d.photos import photo_split_objects, score_objects
+
+    rec, out = load(model), {}
+    for shared, keep in CONFIGS:
+        masking.SHARED, segment.KEEP = shared, keep
+        for v in views:
+            rows = score_objects(rec, photo_split_objects(PHOTO_RUNS / "data-photo", PHOTO_RUNS / "data-r2n2",
+                                                          views=v, split="val"))
+            out[f"shared={shared}, keep={keep}, views={v}"] = {
+                "iou": round(float(np.mean([r["iou_photo"] for r in rows])), 4),
+                "mask_iou": round(float(np.mean([r["mask_iou"] for r in rows])), 4), "objects": len(rows)}
+            print(shared, keep, v, out[f"shared={shared}, keep={keep}, views={v}"], flush=True)
+    masking.SHARED, segment.KEEP = 1.0, 1.0
+    return out
+
+
 def main(argv: list[str] | None = None) -> int:
     from volt3d.segment import load
     from volt3d.segment_train import read_backgrounds, read_props
@@ -137,10 +164,22 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--backgrounds", type=Path, default=BACKGROUNDS)
     p.add_argument("--objects", type=int, default=OBJECTS)
     p.add_argument("--out", type=Path, default=OUT)
+    p.add_argument("--keep", nargs="*", type=float, default=[], metavar="SHARE",
+                   help="with --reconstruct: also reconstruct at these segment.KEEP values (share 1.0; "
+                        "the record's shares were at KEEP 0.2, the value before this choice)")
     p.add_argument("--reconstruct", default=None, metavar="MODEL",
                    help="also score MODEL's reconstructions from the composites at each share (the record's "
                         "'reconstructions'), and choose the share by them")
+    p.add_argument("--photo-val", default=None, metavar="MODEL",
+                   help="only score MODEL on the photo split's val objects at each of CONFIGS (the record's "
+                        "'photo split val')")
     args = p.parse_args(argv)
+    if args.photo_val:
+        record = json.loads(args.out.read_text()) if args.out.is_file() else {}
+        record["photo split val"] = {"model": args.photo_val, "command": "python " + " ".join(sys.argv),
+                                     "machine": machine(), "load": load_avg(), **photo_val(args.photo_val)}
+        args.out.write_text(json.dumps(record, indent=1) + "\n")
+        return 0
     seg = load()
     pool = objects(args.roots)
     photos = read_backgrounds(args.backgrounds / "val")
@@ -151,26 +190,48 @@ def main(argv: list[str] | None = None) -> int:
     record = {"machine": machine(), "load": load_avg(), "command": "python " + " ".join(sys.argv),
               "roots": [str(r.relative_to(ROOT)) if r.is_relative_to(ROOT) else str(r) for r in args.roots],
               "objects": len(chosen_objects), "views": VIEWS, "grid": {}}
-    for weight, share in [(w, s) for w in WEIGHTS for s in SHARES]:
-        seg.colour, row = weight, {}
-        for kind, scenes in sets.items():
-            ious = []
-            for views in scenes:
-                found = seg.views([rgb for rgb, _ in views], shared=share)
-                pairs = zip(found, views, strict=True)
-                ious.append(np.mean([iou(a > 0.5, c > 0.5) for (a, _, _), (_, c) in pairs]))
-            half = len(ious) // 2
-            row[kind] = {"choose": round(float(np.mean(ious[:half])), 4),
-                         "confirm": round(float(np.mean(ious[half:])), 4)}
-        record["grid"][f"weight={weight}, shared={share}"] = row
-        print(weight, share, json.dumps(row), flush=True)
-    record["chosen"] = chosen(record)
-    if args.reconstruct:
-        from volt3d.segment import COLOUR
+    if args.keep and args.out.is_file():  # the grid and shares are in the record already: add the keeps
+        record = {**json.loads(args.out.read_text()), "keep_command": "python " + " ".join(sys.argv)}
+    else:
+        from volt3d import segment
 
-        record["reconstructions"] = {"model": args.reconstruct, "views": VIEWS, "weight": COLOUR, "shares":
-                                     reconstructions(args.reconstruct, sets, pool, chosen_objects, SHARES)}
-        record["chosen by the reconstructions"] = chosen({"grid": record["reconstructions"]["shares"]})
+        segment.KEEP = 0.2  # the cleaning when the share was chosen (the keep is chosen after it, below)
+        for weight, share in [(w, s) for w in WEIGHTS for s in SHARES]:
+            seg.colour, row = weight, {}
+            for kind, scenes in sets.items():
+                ious = []
+                for views in scenes:
+                    found = seg.views([rgb for rgb, _ in views], shared=share)
+                    pairs = zip(found, views, strict=True)
+                    ious.append(np.mean([iou(a > 0.5, c > 0.5) for (a, _, _), (_, c) in pairs]))
+                half = len(ious) // 2
+                row[kind] = {"choose": round(float(np.mean(ious[:half])), 4),
+                             "confirm": round(float(np.mean(ious[half:])), 4)}
+            record["grid"][f"weight={weight}, shared={share}"] = row
+            print(weight, share, json.dumps(row), flush=True)
+        record["chosen"] = chosen(record)
+        if args.reconstruct:
+            from volt3d.segment import COLOUR
+
+            shares = reconstructions(args.reconstruct, sets, pool, chosen_objects, SHARES)
+            record["reconstructions"] = {"model": args.reconstruct, "views": VIEWS, "weight": COLOUR,
+                                         "shares": shares}
+            record["chosen by the reconstructions"] = chosen({"grid": record["reconstructions"]["shares"]})
+    if args.reconstruct and args.keep:
+        from volt3d import segment
+
+        record["keep"] = {}
+        for keep in args.keep:
+            segment.KEEP = keep
+            record["keep"][f"keep={keep}"] = reconstructions(args.reconstruct, sets, pool, chosen_objects,
+                                                             [1.0])["shared=1.0"]
+        segment.KEEP = 1.0
+        keeps = {"keep=0.2": record["reconstructions"]["shares"]["shared=1.0"], **record["keep"]}
+        means = {k: float(np.mean([r[s]["choose"] for s in SETS])) for k, r in keeps.items()}
+        best = max(means.values())  # the least removed within TIE of the best
+        record["chosen keep"] = min((k for k, m in means.items() if m >= best - TIE),
+                                    key=lambda k: float(k.split("=")[1]))
+        print("keep chosen on the first halves:", record["chosen keep"])
     args.out.parent.mkdir(parents=True, exist_ok=True)
     args.out.write_text(json.dumps(record, indent=1) + "\n")
     print("chosen on the first halves:", record["chosen"])

@@ -37,6 +37,8 @@ MIN_CONFIDENCE = 0.6
 FLIP = True  # average each image's probabilities with its mirror image's (docs/segmenter.md)
 COLOUR = 0.8  # weight of the image's own colour model in refine() (docs/segmenter.md); 0: none
 COLOUR_LEVELS, COLOUR_ROUNDS, COLOUR_BLUR = 8, 2, 1.0
+KEEP = 1.0  # clean(): parts at least this share of the largest are kept: 1, the largest alone (segmenter.md)
+JUDGE_KEEP = 0.2  # the confidence is judged on the maps cleaned as when its rule was set
 MEAN, STD = (0.485, 0.456, 0.406), (0.229, 0.224, 0.225)
 
 
@@ -121,14 +123,16 @@ def confidence(prob: np.ndarray) -> tuple[float, str]:
     return score, "; ".join(r for r in reasons if r) or "sharp, in one piece, inside the frame"
 
 
-def clean(prob: np.ndarray) -> np.ndarray:
-    """Keep the largest connected part of the object (and parts at least a fifth of it); holes stay."""
+def clean(prob: np.ndarray, keep_share: float | None = None) -> np.ndarray:
+    """Keep the largest connected part of the object and the parts at least ``keep_share`` (default
+    ``KEEP``) of its size; holes stay. The framing follows the kept parts' box."""
+    keep_share = KEEP if keep_share is None else keep_share
     labels, count = ndimage.label(prob >= 0.5)
     if count <= 1:
         return prob
     sizes = np.bincount(labels.ravel())
     sizes[0] = 0
-    keep = sizes >= 0.2 * sizes.max()
+    keep = sizes >= keep_share * sizes.max()
     keep[0] = False
     near = ndimage.binary_dilation(keep[labels], iterations=2)
     return np.where(near, prob, 0.0).astype(np.float32)
@@ -235,7 +239,7 @@ class Segmenter:
             probs = refine_views(pixels, probs, self.colour, shared)
         out = []
         for rgb, maps, prob in zip(rgbs, passes, probs, strict=True):
-            judged = [confidence(clean(m)) for m in maps]
+            judged = [confidence(clean(m, JUDGE_KEEP)) for m in maps]
             alpha = F.interpolate(torch.from_numpy(clean(prob))[None, None], size=rgb.shape[:2],
                                   mode="bilinear", align_corners=False)[0, 0].numpy()
             out.append((alpha, float(np.mean([c for c, _ in judged])), min(judged)[1]))
