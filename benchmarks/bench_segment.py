@@ -6,8 +6,9 @@
 The images are procedural composites (:func:`volt3d.data.procedural.clutter.compose` of the sample
 objects in ``../shared/data/shapenet-r2n2-sample``, at 512²), so the figure needs no photograph. Each
 path is warmed up, then timed ``--reps`` times over the images, interleaved; the median per image is
-reported, with the torch threads, the CPU and the load average beside it. Target (issue 26): auto_mask
-adds at most 50 ms per 512² image on a 2-core machine.
+reported, with the torch threads, the CPU and the load average beside it; and the views of one object
+segmented together (:func:`volt3d.masking.auto_masks`, groups of 4, per view). Target (issue 26):
+auto_mask adds at most 50 ms per 512² image on a 2-core machine.
 """
 
 from __future__ import annotations
@@ -63,6 +64,14 @@ def main() -> int:
                 t = time.perf_counter()
                 f(rgb)
                 times[name].append(time.perf_counter() - t)
+    together = "auto_masks, 4 views together (per view)"  # one object's views: prepare_views' path
+    paths[together] = None
+    times[together] = []
+    for _ in range(a.reps):
+        for i in range(0, len(ims) - 3, 4):
+            t = time.perf_counter()
+            masking.auto_masks(ims[i:i + 4], ["bench"] * 4, seg)
+            times[together].append((time.perf_counter() - t) / 4)
     result = {
         "cpu": cpu_name(), "cores": os.cpu_count(), "torch_threads": torch.get_num_threads(),
         "load_average": [round(v, 2) for v in os.getloadavg()], "side": a.side, "images": a.images,

@@ -117,7 +117,8 @@ def evaluate_arm(arm: str, run: Path, args) -> dict:
     return {"model": model, "seed": seed, "run": os.path.relpath(run, ROOT),
             "parameters": sum(p.numel() for p in create_model(model, "small").parameters()),
             "steps": stop["step"], "s_per_step": round(stop["profile"]["step"] / stop["step"], 3),
-            "threads": threads, "curve": curve(run, threads), "threshold": test["threshold"],
+            "threads": threads, "bf16": bool(config.get("bf16")),  # as trained: fp32 where bf16 is emulated
+            "curve": curve(run, threads), "threshold": test["threshold"],
             "test": _scores(test), "real": _scores(real)}
 
 
@@ -172,18 +173,21 @@ def figure(record: dict, path: Path) -> None:
     plt.close(fig)
 
 
-def cpu_name(m: dict) -> str:
-    """The CPU of a ``common.machine`` record, with its family where recorded."""
-    return f"{m.get('cpu', '?')}" + (f", family {m['cpu_family']}" if m.get("cpu_family") else "")
+def cpu_name(m: dict, bf16: bool | None = None) -> str:
+    """The CPU of a ``common.machine`` record, with its family where recorded, and the arm's precision."""
+    return (f"{m.get('cpu', '?')}" + (f", family {m['cpu_family']}" if m.get("cpu_family") else "")
+            + ("" if bf16 is None else ", bf16" if bf16 else ", fp32"))
 
 
 def doc(record: dict) -> str:
     """docs/long-compare.md from the record."""
     pri, arms = record["priors"], record["arms"]
-    header = ["arm", "params", "s / step", "steps", "CPU-h"] + [f"IoU {v}" for v in VIEWS] + ["F 24", "CPU"]
+    header = (["arm", "params", "s / step", "steps", "CPU-h"] + [f"IoU {v}" for v in VIEWS]
+              + ["F 24", "CPU, training precision"])
     rows = [[arm, f"{a['parameters'] / 1e6:.2f}M", f"{a['s_per_step']:.2f}", a["steps"],
              f"{a['curve'][-1]['cpu_hours']:.2f}"] + [f"{a['test'][str(v)]['iou']:.3f}" for v in VIEWS]
-            + [f"{a['test']['24']['fscore']:.3f}", cpu_name(a["machine"])] for arm, a in arms.items()]
+            + [f"{a['test']['24']['fscore']:.3f}", cpu_name(a["machine"], a.get("bf16"))]
+            for arm, a in arms.items()]
     rows.append(["priors: category / global", "", "", "", ""] + [""] * (len(VIEWS) - 1)
                 + [f"{pri['test']['category']:.3f} / {pri['test']['global']:.3f}", "", ""])
     real = [[arm, f"{a['real']['1']['iou']:.3f}", f"{a['real']['24']['iou']:.3f}",
@@ -207,7 +211,8 @@ def doc(record: dict) -> str:
         "test objects (F-Score@1 % on the first of them, see the record). The shape priors are the mean "
         "shapes of the same training objects, scored on the same objects. Seconds per step and CPU-hours "
         "compare only between arms trained on the same CPU (the last column: AMD's family 25 is Zen 3, 26 "
-        "Zen 5); IoU does not depend on it.", "",
+        "Zen 5). The recipe trains in bf16 autocast where the CPU has native bf16 (Zen 5) and in fp32 where "
+        "it would be emulated (Zen 3): arms trained on different CPUs differ in precision too.", "",
         md_table(header, rows), "", verdict, "",
         "Real objects (`../shared/data/shapenet-r2n2-real`, one per category, scored only, at the threshold "
         "chosen on v2 val):", "",

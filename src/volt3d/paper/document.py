@@ -194,24 +194,25 @@ def long_training(path: Path, paper_steps: int) -> str:
     rows = [[arm, a["seed"], f"{a['steps']:,}"] + [f"{a['test'][v]['iou']:.3f}" for v in LONG_VIEWS]
             + [f"{a['test']['24']['fscore']:.3f}", f"{a['real']['24']['iou']:.3f}",
                a["machine"].get("cpu", "?") + (f", family {a['machine']['cpu_family']}"
-                                               if a["machine"].get("cpu_family") else "")]
+                                               if a["machine"].get("cpu_family") else "")
+               + ({True: ", bf16", False: ", fp32"}.get(a.get("bf16"), ""))]
             for arm, a in arms.items()]
     rows.append(["priors: category / global", "", "", "", f"{pri['test']['category']:.3f} / "
                  f"{pri['test']['global']:.3f}", "", f"{pri['real']['category']:.3f} / "
                  f"{pri['real']['global']:.3f}", ""])
     table = markdown_table(["arm", "seed", "steps", "IoU 1 view", "IoU 24 views", "F 24", "real IoU 24",
-                            "trained on"], rows)
+                            "trained on, precision"], rows)
     lines = []
-    seeds = {m: _arm_iou(arms, m, "24") for m in ("evolt", "volt")}
-    spread = [max(x) - min(x) for x in seeds.values() if len(x) > 1]
-    if all(seeds.values()):
-        eps = max(spread) if spread else None
+    if _arm_iou(arms, "evolt", "24") and _arm_iou(arms, "volt", "24"):
         for v in LONG_VIEWS:
             e, o = _arm_iou(arms, "evolt", v), _arm_iou(arms, "volt", v)
+            spread = [max(x) - min(x) for x in (e, o) if len(x) > 1]
+            eps = max(spread) if spread else None
             delta = sum(e) / len(e) - sum(o) / len(o)
             verdict = ("not judged (one seed each: no noise measured yet)" if eps is None else
                        "holds" if delta > eps else "reversed" if delta < -eps else "not shown (within noise)")
-            noise = "" if eps is None else f"; largest seed spread {eps:.3f}"
+            pair = ", from one model's two seeds only" if len(spread) == 1 else ""
+            noise = "" if eps is None else f"; largest seed spread {eps:.3f}{pair}"
             lines.append(f"- **C1 at {v} view{'s' * (v != '1')}**: EVolT − VolT = {delta:+.3f} IoU (means "
                          f"over {len(e)} and {len(o)} seeds{noise}): {verdict}.")
     else:
@@ -233,8 +234,9 @@ def long_training(path: Path, paper_steps: int) -> str:
         "objects (`python experiments/long_compare.py train`, then `report`; "
         f"[long-compare.md](long-compare.md), `results/long-compare/long_compare.json`), "
         f"{rec['steps'] / paper_steps:.1f} times this run's "
-        "steps; test on the 1,300 v2 test objects, real IoU on the seven real objects (scored only). The "
-        "answer, computed from that record:",
+        "steps; test on the 1,300 v2 test objects, real IoU on the seven real objects (scored only). Arms "
+        "trained on a CPU with native bf16 trained in bf16 autocast, the others in fp32 (the recipe's rule), "
+        "so a seed spread between such arms also holds the precision. The answer, computed from that record:",
         "", table, "", *lines, *([f"Not finished: {', '.join(missing)}."] if missing else []), ""])
 
 
