@@ -74,7 +74,8 @@ def cmd_data(args) -> int:
     indices = first_indices(n, seed, counts)
     for name, config in (("data-r2n2", DEFAULT), ("data-photo", GeneratorConfig(cameras="photo"))):
         _log(f"{sum(map(len, indices.values()))} objects -> {RUNS / name}")
-        generate_objects(RUNS / name, indices, seed, config, per_category=n, workers=args.workers)
+        generate_objects(RUNS / name, indices, seed, config, per_category=n, workers=args.workers,
+                         overwrite=args.overwrite)
     link_roots(RUNS / "data-both", {"p-": RUNS / "data-photo", "": RUNS / "data-r2n2"})
     _log("done")
     return 0
@@ -346,6 +347,9 @@ def main(argv: list[str] | None = None) -> int:
     d.add_argument("--train-per-category", type=int, default=200)
     d.add_argument("--test-per-category", type=int, default=20)
     d.add_argument("--workers", type=int, default=2)
+    d.add_argument("--overwrite", action="store_true",
+                   help="write into roots that list other objects (e.g. made with --train-per-category 0): "
+                        "the objects the new split lists are kept, others deleted")
     d.set_defaults(func=cmd_data)
     s = sub.add_parser("segmenter")
     s.add_argument("--out", default=None)

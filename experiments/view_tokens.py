@@ -55,7 +55,8 @@ def cmd_ablate(args) -> int:
         cfg = load_train_config(None, None, {
             **BASE, "model": model, "model_overrides": overrides, "data_root": str(DATA),
             "out_dir": str(out), "max_steps": args.steps, "epochs": 10_000, "val_every": 10_000,
-            "val_every_steps": args.val_every, "val_views": 8, "seed": args.seed})
+            "val_every_steps": args.val_every, "val_views": 8, "seed": args.seed,
+            **({"bf16": False} if args.fp32 else {})})
         train(cfg, resume=True, command="python " + " ".join(sys.argv))
     return 0
 
@@ -93,7 +94,8 @@ def cmd_report(args) -> int:
             "model": model, "overrides": overrides, "parameters": params, "run": os.path.relpath(run, ROOT),
             "steps": stop["step"], "minutes": round(stop["elapsed_s"] / 60, 1),
             "s_per_step": round(stop["profile"]["step"] / stop["step"], 3), "curve": _curve(run),
-            "threshold": r["threshold"],
+            "threshold": r["threshold"], "machine": machine(),
+            "bf16": bool(json.loads((run / "config.json").read_text()).get("bf16")),
             "test": {str(v): {"iou": round(x["iou"], 4), "fscore": round(x["fscore"], 4)}
                      for v, x in r["per_view"].items()}}
         RECORD.parent.mkdir(parents=True, exist_ok=True)
@@ -129,6 +131,8 @@ def main(argv: list[str] | None = None) -> int:
     a.add_argument("--val-every", type=int, default=500)
     a.add_argument("--seed", type=int, default=0)
     a.add_argument("--arms", nargs="+", choices=list(ARMS), default=None)
+    a.add_argument("--fp32", action="store_true",
+                   help="train in fp32 even where the CPU has native bf16 (as the arms of a CPU without it)")
     a.set_defaults(func=cmd_ablate)
     r = sub.add_parser("report")
     r.set_defaults(func=cmd_report)
