@@ -111,7 +111,7 @@ def reconstructions(model: str, sets: dict, pool: list[list[Path]], picked, shar
     from volt3d.data.binvox import read_binvox
     from volt3d.inference import load
 
-    rec, out = load(model), {}
+    rec, out, before = load(model), {}, masking.SHARED
     truth = [read_binvox(voxels(pool[int(i)])).occupancy for i in picked]
     for share in shares:
         masking.SHARED, row = share, {}
@@ -124,7 +124,7 @@ def reconstructions(model: str, sets: dict, pool: list[list[Path]], picked, shar
                          "confirm": round(float(np.mean(ious[half:])), 4)}
         out[f"shared={share}"] = row
         print(model, share, json.dumps(row), flush=True)
-    masking.SHARED = 1.0
+    masking.SHARED = before
     return out
 
 
@@ -141,7 +141,7 @@ def photo_val(model: str, views: tuple[int, ...] = (3, 24)) -> dict:
     from volt3d.inference import load
     from volt3d.photos import photo_split_objects, score_objects
 
-    rec, out = load(model), {}
+    rec, out, before = load(model), {}, (masking.SHARED, segment.KEEP)
     for shared, keep in CONFIGS:
         masking.SHARED, segment.KEEP = shared, keep
         for v in views:
@@ -151,7 +151,7 @@ def photo_val(model: str, views: tuple[int, ...] = (3, 24)) -> dict:
                 "iou": round(float(np.mean([r["iou_photo"] for r in rows])), 4),
                 "mask_iou": round(float(np.mean([r["mask_iou"] for r in rows])), 4), "objects": len(rows)}
             print(shared, keep, v, out[f"shared={shared}, keep={keep}, views={v}"], flush=True)
-    masking.SHARED, segment.KEEP = 1.0, 1.0
+    masking.SHARED, segment.KEEP = before
     return out
 
 
@@ -180,7 +180,9 @@ def main(argv: list[str] | None = None) -> int:
                                      "machine": machine(), "load": load_avg(), **photo_val(args.photo_val)}
         args.out.write_text(json.dumps(record, indent=1) + "\n")
         return 0
-    seg = load()
+    from volt3d import segment
+
+    seg, shipped_keep = load(), segment.KEEP  # the grid below runs at the former cleaning, then restores it
     pool = objects(args.roots)
     photos = read_backgrounds(args.backgrounds / "val")
     props = read_props(args.backgrounds / "props" / "val")
@@ -193,8 +195,6 @@ def main(argv: list[str] | None = None) -> int:
     if args.keep and args.out.is_file():  # the grid and shares are in the record already: add the keeps
         record = {**json.loads(args.out.read_text()), "keep_command": "python " + " ".join(sys.argv)}
     else:
-        from volt3d import segment
-
         segment.KEEP = 0.2  # the cleaning when the share was chosen (the keep is chosen after it, below)
         for weight, share in [(w, s) for w in WEIGHTS for s in SHARES]:
             seg.colour, row = weight, {}
@@ -218,14 +218,12 @@ def main(argv: list[str] | None = None) -> int:
                                          "shares": shares}
             record["chosen by the reconstructions"] = chosen({"grid": record["reconstructions"]["shares"]})
     if args.reconstruct and args.keep:
-        from volt3d import segment
-
         record["keep"] = {}
         for keep in args.keep:
             segment.KEEP = keep
             record["keep"][f"keep={keep}"] = reconstructions(args.reconstruct, sets, pool, chosen_objects,
                                                              [1.0])["shared=1.0"]
-        segment.KEEP = 1.0
+        segment.KEEP = shipped_keep
         keeps = {"keep=0.2": record["reconstructions"]["shares"]["shared=1.0"], **record["keep"]}
         means = {k: float(np.mean([r[s]["choose"] for s in SETS])) for k, r in keeps.items()}
         best = max(means.values())  # the least removed within TIE of the best

@@ -54,11 +54,12 @@ def auto_masks(rgbs: list[np.ndarray], names: list[str], segmenter: Any = "shipp
         found = dict(zip(todo, seg.views([rgbs[i] for i in todo], shared=shared), strict=True))
     else:
         found = {i: seg(rgbs[i]) for i in todo}
-    return [_one(rgb, name, est, found.get(i), is_plain)
-            for i, (rgb, name, est, is_plain) in enumerate(zip(rgbs, names, ests, plain, strict=True))]
+    return [_one(name, est, found.get(i), is_plain)
+            for i, (name, est, is_plain) in enumerate(zip(names, ests, plain, strict=True))]
 
 
-def _one(rgb: np.ndarray, name: str, est: Any, seg_result: tuple | None, plain: bool) -> Auto | ImageError:
+def _one(name: str, est: Any, seg_result: tuple | None, plain: bool) -> Auto | ImageError:
+    """One view's :data:`Auto` (or its error) from its border-colour estimate and segmenter result."""
     if plain:
         return est.alpha, est.background, est.confidence, "estimated", None
     if seg_result is not None:
