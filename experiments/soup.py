@@ -17,6 +17,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import os
 import shutil
 import sys
 from pathlib import Path
@@ -39,17 +40,17 @@ BASE_WEIGHTS = PRETRAINED_DIR / "evolt-small.safetensors"
 PHOTO_RUN = RUNS / "evolt-small-photo" / "checkpoints" / "best"
 
 
-def soup(alpha: float, out: Path) -> Path:
+def soup(alpha: float, out: Path, photo_run: Path = PHOTO_RUN) -> Path:
     """θ(alpha) written as a checkpoint directory ``out`` with the photo run's meta; returns ``out``."""
-    a, b = load_file(BASE_WEIGHTS), load_file(PHOTO_RUN / "model.safetensors")
+    a, b = load_file(BASE_WEIGHTS), load_file(photo_run / "model.safetensors")
     if a.keys() != b.keys():
-        raise ValueError(f"{BASE_WEIGHTS} and {PHOTO_RUN} hold different tensors")
+        raise ValueError(f"{BASE_WEIGHTS} and {photo_run} hold different tensors")
     mixed = {k: ((1 - alpha) * a[k].double() + alpha * b[k].double()).to(a[k].dtype)
              if a[k].is_floating_point() else b[k] for k in a}
     out.mkdir(parents=True, exist_ok=True)
     save_file(mixed, out / "model.safetensors")
-    meta = json.loads((PHOTO_RUN / "meta.json").read_text())
-    meta["soup"] = {"alpha": alpha, "of": ["evolt-small", "evolt-small-photo"], "command": " ".join(sys.argv)}
+    meta = json.loads((photo_run / "meta.json").read_text())
+    meta["soup"] = {"alpha": alpha, "of": ["evolt-small", _name(photo_run)], "command": " ".join(sys.argv)}
     (out / "meta.json").write_text(json.dumps(meta, indent=1) + "\n")
     write_checksums(out)
     return out
@@ -58,10 +59,17 @@ def soup(alpha: float, out: Path) -> Path:
 SHIPPED_NAME = "evolt-small-wise"
 
 
-def ship(alpha: float, record_file: Path | None) -> int:
+def _name(photo_run: Path) -> str:
+    """The fine-tune's name in the record: ``evolt-small-photo`` for the shipped one's run, else its run
+    folder relative to the repository (``runs/photos/evolt-small-photo-all``)."""
+    run = photo_run.resolve().parent.parent
+    return "evolt-small-photo" if run == PHOTO_RUN.resolve().parent.parent else os.path.relpath(run, ROOT)
+
+
+def ship(alpha: float, record_file: Path | None, photo_run: Path = PHOTO_RUN, prefix: str = "soup") -> int:
     """Copy θ(alpha) into the package as ``SHIPPED_NAME``: weights and meta, with where it came from and,
     from ``record_file``, its test figures and the priors."""
-    ckpt = soup(alpha, RUNS / f"soup-{alpha:g}" / "checkpoints" / "best")
+    ckpt = soup(alpha, RUNS / f"{prefix}-{alpha:g}" / "checkpoints" / "best", photo_run)
     meta = json.loads((ckpt / "meta.json").read_text())
     photo = json.loads((PRETRAINED_DIR / "evolt-small-photo.json").read_text())["pretrained"]
     record = json.loads(record_file.read_text()) if record_file is not None else {}
@@ -69,12 +77,12 @@ def ship(alpha: float, record_file: Path | None) -> int:
     for e in evaluations.values():
         if isinstance(e, dict):
             e.pop("objects", None)
-    meta["config"].update(data_root="DATA", out_dir=f"runs/photos/soup-{alpha:g}")
+    meta["config"].update(data_root="DATA", out_dir=f"runs/photos/{prefix}-{alpha:g}")
     meta["pretrained"] = {
         "name": SHIPPED_NAME, "data": photo["data"],
-        "interpolation": {"alpha": alpha, "of": ["evolt-small", "evolt-small-photo"],
+        "interpolation": {"alpha": alpha, "of": ["evolt-small", _name(photo_run)],
                           "chosen_by": "the largest alpha whose R2N2 val IoU (24 views) is within 0.005 of "
-                                       "evolt-small's (results/photos/soup.json, soup-fine.json)"},
+                                       f"evolt-small's (results/photos/{prefix}.json, {prefix}-fine.json)"},
         "started_from": {"name": "evolt-small", "step": 15000}, "step": meta.get("step"),
         "evaluations": evaluations, "priors": record.get("priors", {}),
     }
@@ -103,12 +111,15 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--out", type=Path, default=None, help="the JSON of the val figures")
     p.add_argument("--ship", type=float, default=None, help="ship this α's checkpoint as " + SHIPPED_NAME)
     p.add_argument("--record", type=Path, default=None, help="the report record with its test figures")
+    p.add_argument("--photo-run", type=Path, default=PHOTO_RUN,
+                   help="the fine-tune's checkpoint (default: the shipped evolt-small-photo's run)")
+    p.add_argument("--prefix", default="soup", help="each α's checkpoint goes to runs/photos/PREFIX-α")
     args = p.parse_args(argv)
     if args.ship is not None:
-        return ship(args.ship, args.record)
+        return ship(args.ship, args.record, args.photo_run, args.prefix)
     rows = []
     for alpha in args.alphas:
-        ckpt = soup(alpha, RUNS / f"soup-{alpha:g}" / "checkpoints" / "best")
+        ckpt = soup(alpha, RUNS / f"{args.prefix}-{alpha:g}" / "checkpoints" / "best", args.photo_run)
         photo = summary(score_objects(load(ckpt), photo_split_objects(
             RUNS / "data-photo", RUNS / "data-r2n2", views=args.photos, split="val")))
         rows.append({"alpha": alpha, "r2n2_val_iou_24": round(r2n2_val_iou(ckpt, RUNS / "data-r2n2"), 4),

@@ -36,6 +36,7 @@ import torch
 import torch.nn.functional as F
 
 from volt3d.data.framing import reframe
+from volt3d.data.mask_noise import mask_noise
 from volt3d.domains import ConfigError, above, at_least, between, check_domains
 
 IMAGENET_MEAN = (0.485, 0.456, 0.406)
@@ -82,6 +83,9 @@ class PreprocessConfig:
     reframe_probability: probability, per view, of framing the render as ``volt3d reconstruct`` frames a
         photo (:func:`volt3d.data.framing.reframe`: the object's box centred, its longest side 0.58-0.78
         of the frame), before the crop: a model trained with it reads framed photos as it reads renders.
+    mask_noise_probability: probability, per view, of making its mask wrong the ways a segmenter's are
+        (:func:`volt3d.data.mask_noise.corrupt`: grown with background let in, shrunk, a part cut out
+        or a blob added) and framing the view by it, after ``reframe_probability``'s step.
     """
 
     input_size: int = 224
@@ -102,6 +106,7 @@ class PreprocessConfig:
     blur_sigma: float = 0.0
     pixel_noise_std: float = 0.0
     reframe_probability: float = 0.0
+    mask_noise_probability: float = 0.0
 
     def __post_init__(self):
         check_domains(self, PREPROCESS_DOMAINS)
@@ -116,6 +121,7 @@ PREPROCESS_DOMAINS = {
     "saturation": between(0, 1), "lighting_std": at_least(0), "mean": between(0, 1), "std": above(0),
     "hue": between(0, 0.5), "greyscale_probability": between(0, 1), "blur_sigma": at_least(0),
     "pixel_noise_std": at_least(0), "reframe_probability": between(0, 1),
+    "mask_noise_probability": between(0, 1),
 }
 
 
@@ -320,6 +326,8 @@ class Preprocess:
         x = _check_views(views)
         if self.train and cfg.reframe_probability > 0:
             x = reframe(x, cfg.reframe_probability, generator)
+        if self.train and cfg.mask_noise_probability > 0:
+            x = mask_noise(x, cfg.mask_noise_probability, generator)
         h, w = x.shape[1:3]
         c = cfg.crop_size
         if h < c or w < c:
