@@ -2,12 +2,14 @@
 
 A photo reaches the model through a segmenter (:mod:`volt3d.segment`) whose masks are good, not exact: on
 the procedural photo split its mask IoU is 0.82, and the same photos with their true masks give the
-default 0.63 IoU against 0.51 through the segmenter (docs/photos.md). Renders have exact masks, so a model
+default 0.67 IoU against 0.56 through the segmenter (docs/photos.md). Renders have exact masks, so a model
 trained on them never sees what a segmented photo looks like. :func:`corrupt` gives it that: the mask
 grows (a ring of the background leaks in), shrinks, loses a part (a hole, a leg cut off) or gains one (a
 blob of background stuck to the object), and the view is then framed by the wrong mask, as
 ``volt3d reconstruct`` frames a photo by its mask (:func:`volt3d.data.framing.frame_object`).
 ``PreprocessConfig.mask_noise_probability`` applies it to each training view with that probability.
+Measured once (docs/photos.md, finding 11): on half the views of the photo-camera fine-tune it changed
+no val figure by more than 0.001, so the shipped models trained without it.
 """
 
 from __future__ import annotations
