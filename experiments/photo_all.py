@@ -33,8 +33,8 @@ from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 
-from common import BASE, ROOT  # noqa: E402
-from photos import LARGE, link_roots  # noqa: E402
+from common import ROOT  # noqa: E402
+from photos import LARGE, fine_tune_config, link_roots, ship_photo_model  # noqa: E402
 
 V2 = ROOT / "data" / "procedural-13-v2"
 RUNS = ROOT / "runs" / "photos"
@@ -58,39 +58,15 @@ def cmd_data(args) -> int:
     return 0
 
 
-def train_config(run: Path, *, steps: int, minutes: float | None, lr: float, val_every: int,
-                 mask_noise: float = 0.0) -> dict:
-    """The fine-tune's overrides of the recipe (``volt3d.recipe``), as ``photos.py train``'s but on
-    ``data-all``; ``mask_noise``: ``PreprocessConfig.mask_noise_probability`` (segmenter-like mask errors,
-    :mod:`volt3d.data.mask_noise`)."""
-    return {
-        **BASE,
-        "model": "evolt",
-        "data_root": str(DATA_ALL),
-        "out_dir": str(run),
-        "init_from": "evolt-small",
-        "lr": lr,
-        "warmup_steps": 50,
-        "max_steps": steps,
-        "time_budget_minutes": minutes,
-        "epochs": 10_000,
-        "val_every": 10_000,
-        "val_every_steps": val_every,
-        "val_views": 8,
-        "log_every": 50,
-        "preprocess": {"horizontal_flip": False, "mask_noise_probability": mask_noise},
-    }
-
-
 def cmd_train(args) -> int:
     from volt3d.engine import train
     from volt3d.recipe import load_train_config
 
     if not (DATA_ALL / "ShapeNet.json").is_file():
         raise SystemExit(f"{DATA_ALL}: not linked yet; run: python experiments/photo_all.py data")
-    cfg = load_train_config(None, None, train_config(args.run, steps=args.steps, minutes=args.minutes,
-                                                     lr=args.lr, val_every=args.val_every,
-                                                     mask_noise=args.mask_noise))
+    cfg = load_train_config(None, None, fine_tune_config(
+        DATA_ALL, args.run, steps=args.steps, minutes=args.minutes, lr=args.lr, val_every=args.val_every,
+        preprocess={"horizontal_flip": False, "mask_noise_probability": args.mask_noise}))
     train(cfg, resume=True, command="python " + " ".join(sys.argv))
     return 0
 
@@ -120,35 +96,17 @@ def cmd_priors(args) -> int:
 
 
 def cmd_ship(args) -> int:
-    """Copy the fine-tune's best checkpoint into the package as ``evolt-small-photo`` (weights as trained;
-    the meta with its data, start, recipe and, from ``--record``, the test figures and priors)."""
+    """Copy the fine-tune's best checkpoint into the package as ``evolt-small-photo``
+    (``photos.ship_photo_model``), with the test figures of ``--record`` and the priors of its data."""
     import json
-    import shutil
-
-    from volt3d.checkpoint import PRETRAINED_DIR
 
     best = args.run / "checkpoints" / "best"
-    meta = json.loads((best / "meta.json").read_text())
     record = json.loads(args.record.read_text())
-    split = json.loads((DATA_ALL / "ShapeNet.json").read_text())
-    cfg = meta["config"]
-    cfg.update(data_root="DATA", out_dir=os.path.relpath(args.run.resolve(), ROOT))
-    evaluations = {k: {kk: vv for kk, vv in v.items() if kk != "objects"} if isinstance(v, dict) else v
-                   for k, v in record["models"]["evolt-small-photo"].items()}
-    n, seed = LARGE
-    meta["pretrained"] = {
-        "name": "evolt-small-photo",
-        "data": {"command": "python experiments/fine_tune_v2.py data && python experiments/photo_all.py data",
-                 "per_category": n, "seed": seed, "generator": {"shapes": "v2", "materials": "v2"},
-                 "cameras": ["r2n2", "photo"],
-                 "split": {k: sum(len(e[k]) for e in split) for k in ("train", "val", "test")}},
-        "started_from": {"name": "evolt-small", "step": 15000},
-        "recipe": {"model": "evolt", "lr": cfg["lr"], "warmup_steps": cfg["warmup_steps"]},
-        "step": meta["step"], "evaluations": evaluations,
-        "priors": record.get("priors of v2 training objects", {}),
-    }
-    shutil.copyfile(best / "model.safetensors", PRETRAINED_DIR / "evolt-small-photo.safetensors")
-    (PRETRAINED_DIR / "evolt-small-photo.json").write_text(json.dumps(meta, indent=1) + "\n")
+    ship_photo_model(best, data_command="python experiments/fine_tune_v2.py data && "
+                                        "python experiments/photo_all.py data",
+                     split_root=DATA_ALL, out_dir=os.path.relpath(args.run.resolve(), ROOT),
+                     evaluations=record["models"]["evolt-small-photo"],
+                     priors=record.get("priors of v2 training objects", {}))
     print(f"shipped {best} as evolt-small-photo", flush=True)
     return 0
 

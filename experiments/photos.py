@@ -96,27 +96,36 @@ def cmd_segmenter(args) -> int:
     return 0
 
 
+def fine_tune_config(data_root: Path, run: Path, *, steps: int, minutes: float | None, lr: float,
+                     val_every: int, preprocess: dict) -> dict:
+    """The recipe's overrides (``volt3d.recipe``) for a fine-tune of the shipped evolt-small on
+    ``data_root`` into ``run``: ``train`` here and ``photo_all.py train``."""
+    return {
+        **BASE,
+        "model": "evolt",
+        "data_root": str(data_root),
+        "out_dir": str(run),
+        "init_from": "evolt-small",
+        "lr": lr,  # a fine-tune of a converged model: a tenth of the recipe's 3e-4 ... 1e-4
+        "warmup_steps": 50,
+        "max_steps": steps,
+        "time_budget_minutes": minutes,
+        "epochs": 10_000,
+        "val_every": 10_000,
+        "val_every_steps": val_every,
+        "val_views": 8,
+        "log_every": 50,
+        "preprocess": preprocess,
+    }
+
+
 def cmd_train(args) -> int:
     from volt3d.engine import train
     from volt3d.recipe import load_train_config
 
-    cfg = load_train_config(None, None, {
-        **BASE,
-        "model": "evolt",
-        "data_root": str(RUNS / "data-both"),
-        "out_dir": str(args.run),
-        "init_from": "evolt-small",
-        "lr": args.lr,  # a fine-tune of a converged model: a tenth of the recipe's 3e-4 ... 1e-4
-        "warmup_steps": 50,
-        "max_steps": args.steps,
-        "time_budget_minutes": args.minutes,
-        "epochs": 10_000,
-        "val_every": 10_000,
-        "val_every_steps": args.val_every,
-        "val_views": 8,
-        "log_every": 50,
-        "preprocess": {"horizontal_flip": False, "reframe_probability": args.reframe},
-    })
+    cfg = load_train_config(None, None, fine_tune_config(
+        RUNS / "data-both", args.run, steps=args.steps, minutes=args.minutes, lr=args.lr,
+        val_every=args.val_every, preprocess={"horizontal_flip": False, "reframe_probability": args.reframe}))
     train(cfg, resume=True, command="python " + " ".join(sys.argv))
     return 0
 
@@ -299,35 +308,46 @@ def cmd_masks(args) -> int:
 SHIPPED_NAME = "evolt-small-photo"
 
 
-def cmd_ship(args) -> int:
-    """Copy the retrained model's best checkpoint into the package as ``evolt-small-photo`` (weights as
-    trained, fp32; the meta with where it came from), and the segmenter as ``segmenter``."""
+def ship_photo_model(best: Path, *, data_command: str, split_root: Path, out_dir: str, evaluations: dict,
+                     priors: dict) -> None:
+    """Copy the checkpoint ``best`` of a photo-camera fine-tune into the package as ``evolt-small-photo``
+    (weights as trained; the meta with its data (``data_command``, the split of ``split_root``), start,
+    recipe, test ``evaluations`` less their per-object rows, and ``priors``)."""
     import shutil
 
     from volt3d.checkpoint import PRETRAINED_DIR
 
-    best = args.run / "checkpoints" / "best"
     meta = json.loads((best / "meta.json").read_text())
-    record = _record()
-    meta["config"].update(data_root="DATA", out_dir=f"runs/photos/{SHIPPED_NAME}")
-    split = json.loads((RUNS / "data-both" / "ShapeNet.json").read_text())
+    meta["config"].update(data_root="DATA", out_dir=out_dir)
+    split = json.loads((split_root / "ShapeNet.json").read_text())
     cfg = meta["config"]
     meta["pretrained"] = {
         "name": SHIPPED_NAME,
-        "data": {"command": "python experiments/photos.py data", "per_category": LARGE[0], "seed": LARGE[1],
+        "data": {"command": data_command, "per_category": LARGE[0], "seed": LARGE[1],
                  "generator": {"shapes": "v2", "materials": "v2"}, "cameras": ["r2n2", "photo"],
                  "split": {k: sum(len(e[k]) for e in split) for k in ("train", "val", "test")}},
         "started_from": {"name": "evolt-small", "step": 15000},
         "recipe": {"model": "evolt", "lr": cfg["lr"], "warmup_steps": cfg["warmup_steps"]},
         "step": meta["step"],
-        "evaluations": record.get("models", {}).get("retrained", {}),
-        "priors": record.get("priors", {}),
+        "evaluations": {k: {kk: vv for kk, vv in v.items() if kk != "objects"} if isinstance(v, dict) else v
+                        for k, v in evaluations.items()},
+        "priors": priors,
     }
-    for e in meta["pretrained"]["evaluations"].values():
-        if isinstance(e, dict):
-            e.pop("objects", None)
     shutil.copyfile(best / "model.safetensors", PRETRAINED_DIR / f"{SHIPPED_NAME}.safetensors")
     (PRETRAINED_DIR / f"{SHIPPED_NAME}.json").write_text(json.dumps(meta, indent=1) + "\n")
+
+
+def cmd_ship(args) -> int:
+    """Copy the retrained model's best checkpoint into the package as ``evolt-small-photo``
+    (:func:`ship_photo_model`), and the segmenter as ``segmenter``."""
+    import shutil
+
+    best = args.run / "checkpoints" / "best"
+    record = _record()
+    ship_photo_model(best, data_command="python experiments/photos.py data", split_root=RUNS / "data-both",
+                     out_dir=f"runs/photos/{SHIPPED_NAME}",
+                     evaluations=record.get("models", {}).get("retrained", {}),
+                     priors=record.get("priors", {}))
     _log(f"shipped {best} as {SHIPPED_NAME}")
     if args.segmenter is not None:
         from volt3d.segment import SHIPPED

@@ -84,7 +84,8 @@ def ship(alpha: float, record_file: Path | None, photo_run: Path = PHOTO_RUN, pr
                           "chosen_by": "the largest alpha whose R2N2 val IoU (24 views) is within 0.005 of "
                                        f"evolt-small's (results/photos/{prefix}.json, {prefix}-fine.json)"},
         "started_from": {"name": "evolt-small", "step": 15000}, "step": meta.get("step"),
-        "evaluations": evaluations, "priors": record.get("priors", {}),
+        "evaluations": evaluations,  # the priors of the data, which the photo fine-tune's meta names
+        "priors": photo.get("priors") or record.get("priors", {}),
     }
     shutil.copyfile(ckpt / "model.safetensors", PRETRAINED_DIR / f"{SHIPPED_NAME}.safetensors")
     (PRETRAINED_DIR / f"{SHIPPED_NAME}.json").write_text(json.dumps(meta, indent=1) + "\n")
