@@ -72,6 +72,18 @@ def curve(run: Path, threads: int) -> list[dict]:
     return out
 
 
+def resumed_at(run: Path) -> int:
+    """The step the run's last process started from: 0, or the checkpoint it resumed from (found where the
+    logged train steps go back, less the logging interval), so that its profile's time is per its steps."""
+    steps = [r["step"] for r in map(json.loads, (run / "metrics.jsonl").read_text().splitlines())
+             if r.get("split") == "train" and "stopped" not in r]
+    back = [i for i in range(1, len(steps)) if steps[i] <= steps[i - 1]]
+    if not back:
+        return 0
+    i = back[-1]
+    return steps[i] - (steps[i + 1] - steps[i] if i + 1 < len(steps) else 0)
+
+
 def cmd_train(args) -> int:
     from volt3d.engine import train
     from volt3d.recipe import load_train_config
@@ -116,7 +128,8 @@ def evaluate_arm(arm: str, run: Path, args) -> dict:
     threads = config.get("threads") or os.cpu_count()  # what it trained with (torch's default: every core)
     return {"model": model, "seed": seed, "run": os.path.relpath(run, ROOT),
             "parameters": sum(p.numel() for p in create_model(model, "small").parameters()),
-            "steps": stop["step"], "s_per_step": round(stop["profile"]["step"] / stop["step"], 3),
+            "steps": stop["step"],
+            "s_per_step": round(stop["profile"]["step"] / (stop["step"] - resumed_at(run)), 3),
             "threads": threads, "bf16": bool(config.get("bf16")),  # as trained: fp32 where bf16 is emulated
             "curve": curve(run, threads), "threshold": test["threshold"],
             "test": _scores(test), "real": _scores(real)}
