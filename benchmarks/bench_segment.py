@@ -48,6 +48,8 @@ def main() -> int:
     p.add_argument("--images", type=int, default=8)
     p.add_argument("--reps", type=int, default=5)
     p.add_argument("--out", type=Path, default=HERE / "segment")
+    p.add_argument("--also", nargs="*", default=[], metavar="NAME=FILE",
+                   help="other segmenter weights timed beside the shipped one, in the same process")
     a = p.parse_args()
     seg = segment.shipped()
     if seg is None:
@@ -55,6 +57,11 @@ def main() -> int:
     ims = images(a.images, a.side)
     paths = {"segmenter": seg, "border matting": estimate_mask,
              "auto_mask": lambda rgb: masking.auto_mask(rgb, "bench", seg)}
+    for spec in a.also:
+        name, path = spec.split("=", 1)
+        other = segment.load(path)
+        paths[f"segmenter ({name})"] = other
+        paths[f"auto_mask ({name})"] = lambda rgb, o=other: masking.auto_mask(rgb, "bench", o)
     for f in paths.values():
         f(ims[0])
     times: dict[str, list[float]] = {k: [] for k in paths}

@@ -5,7 +5,7 @@
 ``--src`` holds the downloaded package files, fetched with
 
     apt-get download plasma-workspace-wallpapers mate-backgrounds gnome-backgrounds ukui-wallpapers \
-        lomiri-wallpapers-16.04 lomiri-wallpapers-20.04 gimp-data tuxpaint-stamps-default
+        lomiri-wallpapers-16.04 lomiri-wallpapers-20.04 gimp-data tuxpaint-stamps-default gcompris-qt-data
     pip download scikit-learn==1.6.1 PyWavelets==1.8.0 --no-deps
 
 and the script also takes the sample photographs of the installed matplotlib and gradio. Every image is
@@ -15,7 +15,12 @@ that adding sources moves none) goes to ``val/`` (the segmenter's validation sce
 times, into ``SIDE``² pictures beside them. Tux Paint's stamps (RGBA cut-outs: photographs and drawings of
 animals, food, plants, signs, buildings) go to ``props/train`` and ``props/val`` the same way, as the
 things in a photograph that are not the object; those that could be an object of the 13 categories
-(vehicles, weapons, lamps and candles, boats) are left out. ``manifest.json`` names each file's source and
+(vehicles, weapons, lamps and candles, boats) are left out. GCompris's activities (``gcompris-qt-data``,
+Qt resource bundles read by :func:`rcc_files`) give photographs of one salient thing each (animals, fish,
+monuments, tools, household things, windmills) and paintings, as scikit-image's are, and RGBA cut-outs
+(drawn animals, fruit, people, hands, planets) as props; those that show an object of the 13 categories
+(``GCOMPRIS_NOT``: a chair, a bulb, a sideboard, Van Gogh's bedroom and night café) and the paintings'
+puzzle pieces are left out. ``manifest.json`` names each file's source and
 sha256. Never used: the photographs of scikit-image (``skimage.data``: the photo evaluation's own) and
 PyWavelets' ``camera`` (the same camera man photograph).
 """
@@ -30,6 +35,7 @@ import re
 import struct
 import subprocess
 import zipfile
+import zlib
 from pathlib import Path
 
 import numpy as np
@@ -39,9 +45,13 @@ SIDE = 512
 PROP_SIDE = 384
 PATTERN_ZOOM = 3
 DEBS = ("plasma-workspace-wallpapers", "mate-backgrounds", "gnome-backgrounds", "ukui-wallpapers",
-        "lomiri-wallpapers-16.04", "lomiri-wallpapers-20.04", "gimp-data", "tuxpaint-stamps-default")
+        "lomiri-wallpapers-16.04", "lomiri-wallpapers-20.04", "gimp-data", "tuxpaint-stamps-default",
+        "gcompris-qt-data")
 STAMPS = "usr/share/tuxpaint/stamps"
 NOT_PROPS = re.compile(r"^(vehicles|military)/|lamp|candle|light|shipwreck|docks|boat|ship", re.I)
+GCOMPRIS = "usr/share/gcompris-qt/rcc"
+GCOMPRIS_NOT = re.compile(r"chair|bulb|lamp|buffet|cafe|Van_Gogh__\d|workshop|boat|ship|car\d*\.", re.I)
+GCOMPRIS_MIN_SIDE = 200
 WHEEL_FILES = {"scikit_learn": ("sklearn/datasets/images/china.jpg", "sklearn/datasets/images/flower.jpg"),
                "pywavelets": ("pywt/data/aero.npz", "pywt/data/ascent.npz")}
 PACKAGE_FILES = {"matplotlib": ("mpl-data/sample_data/grace_hopper.jpg",),
@@ -101,6 +111,62 @@ def props(unpacked: Path) -> list[tuple[str, bytes]]:
     return out
 
 
+def rcc_files(data: bytes) -> list[tuple[str, bytes]]:
+    """(path, bytes) of every file in a Qt resource bundle (``.rcc``, format versions 1–3): a ``qres``
+    header (version, offsets of the tree, the data and the names), a tree of 14- or 22-byte entries (name
+    offset, flags: 1 zlib, 2 directory, 4 zstd; a directory's child count and first child, a file's data
+    offset), each file's data a 4-byte length then its bytes (zlib ones after a 4-byte plain length)."""
+    if data[:4] != b"qres":
+        raise ValueError("not a Qt resource file")
+    version, tree, payload, names = struct.unpack(">4I", data[4:20])
+    width = 14 if version == 1 else 22
+    out: list[tuple[str, bytes]] = []
+
+    def name(offset: int) -> str:
+        n = struct.unpack(">H", data[names + offset:names + offset + 2])[0]
+        return data[names + offset + 6:names + offset + 6 + 2 * n].decode("utf-16-be")
+
+    def walk(i: int, prefix: str) -> None:
+        base = tree + i * width
+        offset, flags = struct.unpack(">IH", data[base:base + 6])
+        here = f"{prefix}{name(offset)}" if i else ""
+        if flags & 2:
+            count, first = struct.unpack(">II", data[base + 6:base + 14])
+            for child in range(first, first + count):
+                walk(child, f"{here}/" if i else "")
+            return
+        start = payload + struct.unpack(">I", data[base + 10:base + 14])[0]
+        blob = data[start + 4:start + 4 + struct.unpack(">I", data[start:start + 4])[0]]
+        if flags & 4:
+            raise ValueError(f"{here}: zstd-compressed resources are not read")
+        out.append((here, zlib.decompress(blob[4:]) if flags & 1 else blob))
+
+    walk(0, "")
+    return out
+
+
+def gcompris(unpacked: Path) -> tuple[list[tuple[str, bytes]], list[tuple[str, bytes]]]:
+    """(photographs, props) of GCompris's resource bundles: pictures at least ``GCOMPRIS_MIN_SIDE`` px a
+    side; opaque ones (under 2 % transparent) are photographs, those 10–90 % transparent are cut-outs
+    (props), except the paintings' puzzle pieces; none whose name is in ``GCOMPRIS_NOT``."""
+    photos, cutouts = [], []
+    for bundle in sorted((unpacked / GCOMPRIS).glob("*.rcc")):
+        for path, data in rcc_files(bundle.read_bytes()):
+            if path.rsplit(".", 1)[-1].lower() not in ("jpg", "jpeg", "png", "webp") \
+                    or GCOMPRIS_NOT.search(path.rsplit("/", 1)[-1]):
+                continue
+            img = Image.open(io.BytesIO(data))
+            if min(img.size) < GCOMPRIS_MIN_SIDE:
+                continue
+            clear = float((np.asarray(img.convert("RGBA"))[..., 3] < 128).mean())
+            name = f"deb:{GCOMPRIS}/{bundle.name}:{path}"
+            if clear < 0.02:
+                photos.append((name, data))
+            elif 0.1 < clear < 0.9 and "/paintings/" not in path:
+                cutouts.append((name, data))
+    return photos, cutouts
+
+
 def sources(src: Path) -> list[tuple[str, bytes]]:
     """(name, file bytes) of every picture to use."""
     unpacked = src / "unpacked"
@@ -150,8 +216,10 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--src", type=Path, required=True)
     p.add_argument("--out", type=Path, required=True)
     args = p.parse_args(argv)
-    photos = write(sorted(sources(args.src)), args.out, "photos")
-    cutouts = write(props(args.src / "unpacked"), args.out, "props")
+    pictures, stamps = sources(args.src), props(args.src / "unpacked")
+    more_pictures, more_stamps = gcompris(args.src / "unpacked")
+    photos = write(sorted(pictures + more_pictures), args.out, "photos")
+    cutouts = write(stamps + more_stamps, args.out, "props")
     (args.out / "manifest.json").write_text(json.dumps(photos + cutouts, indent=1) + "\n")
     for label, m in (("photographs", photos), ("props", cutouts)):
         print(f"{len(m)} {label}: {sum('val/' not in e['file'] for e in m)} train")

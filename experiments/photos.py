@@ -89,7 +89,8 @@ def cmd_segmenter(args) -> int:
     roots = [RUNS / "data-photo", RUNS / "data-r2n2", *args.more_data]
     card = train(roots, out, steps=args.steps, minutes=args.minutes,
                  workers=args.workers, lr=args.lr, seed=args.seed, init=args.init,
-                 backgrounds=args.backgrounds, recolour=args.recolour)
+                 backgrounds=args.backgrounds, recolour=args.recolour,
+                 widths=None if args.widths is None else tuple(args.widths))
     card.update(machine=machine(), load=load_avg(), command="python " + " ".join(sys.argv),
                 data=[os.path.relpath(Path(r).resolve(), ROOT) for r in roots])
     out.with_suffix(".json").write_text(json.dumps(card, indent=1) + "\n")
@@ -382,6 +383,8 @@ def main(argv: list[str] | None = None) -> int:
     s.add_argument("--backgrounds", type=Path, default=None,
                    help="photographs behind some scenes (experiments/backgrounds.py makes the folder)")
     s.add_argument("--recolour", type=float, default=0.0, help="share of objects and props recoloured")
+    s.add_argument("--widths", type=int, nargs="+", default=None,
+                   help="channels per stage; with --init, that segmenter widened to them")
     s.add_argument("--more-data", nargs="*", type=Path, default=[],
                    help="more roots (e.g. runs/sweethome/data-photo) whose renders train and validate it; "
                         "each gives as many renders as data-photo (drawn, or repeated)")

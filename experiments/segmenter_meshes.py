@@ -5,6 +5,8 @@ the held-out photographs and props of ``backgrounds-2`` and in procedural scenes
     python experiments/sweethome.py --src runs/photos/bg-src --out runs/sweethome
     python experiments/segmenter_meshes.py --weights stage5=runs/photos/segmenter-5.safetensors \\
         stage6=runs/photos/segmenter-6.safetensors          # results/segmenter/meshes.json
+    python experiments/segmenter_meshes.py --weights stage6=... stage7=runs/photos/segmenter-7.safetensors \\
+        --backgrounds runs/photos/backgrounds-salient --out results/segmenter/meshes-salient.json
 
 Each segmenter is run through the user's path (``volt3d.segment.Segmenter``: the mirror average, then the
 colour refinement at ``volt3d.segment.COLOUR`` or, for the ``, no colour`` rows, none; the cleaning) on
@@ -37,6 +39,7 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--backgrounds", type=Path, default=RUNS / "photos" / "backgrounds-2")
     p.add_argument("--samples", type=int, default=256)
     p.add_argument("--seed", type=int, default=11)
+    p.add_argument("--out", type=Path, default=OUT, help="the record to write")
     a = p.parse_args(argv)
     files = view_files([a.meshes / "data-photo", a.meshes / "data-r2n2"], "test")
     photos, props = read_backgrounds(a.backgrounds / "val"), read_props(a.backgrounds / "props" / "val")
@@ -59,8 +62,8 @@ def main(argv: list[str] | None = None) -> int:
                 row[key] = round(float(np.mean(ious)), 4)
             record["rows"][label] = row
             print(label, json.dumps(row), flush=True)
-    OUT.parent.mkdir(parents=True, exist_ok=True)
-    OUT.write_text(json.dumps(record, indent=1) + "\n")
+    a.out.parent.mkdir(parents=True, exist_ok=True)
+    a.out.write_text(json.dumps(record, indent=1) + "\n")
     return 0
 
 

@@ -7,9 +7,10 @@ objects composited into procedural scenes and over crops of wallpapers and sampl
 packages (:mod:`volt3d.data.procedural.clutter`, training in :mod:`volt3d.segment_train`), never on the
 photographs the photo evaluation uses; its figures are in ``docs/segmenter.md``.
 
-The network (:class:`SegNet`) is a U-Net of five stride-2 stages (16–96 channels, batch norm, ReLU):
-it reads the image with its longest side at ``SIDE`` px (both sides rounded to multiples of 32) and
-returns logits at half that resolution, resized bilinearly.
+The network (:class:`SegNet`) is a U-Net of five stride-2 stages (batch norm, ReLU; the shipped file's
+channels are in its metadata: 24–144 since stage 7, which widened stage 6's 16–96, ``WIDTHS``, by
+:func:`volt3d.segment_train.widen`): it reads the image with its longest side at ``SIDE`` px (both sides
+rounded to multiples of 32) and returns logits at half that resolution, resized bilinearly.
 The mean of the image's and its mirror image's maps is then refined by a colour model of the image's
 own object and background (:func:`refine`).
 

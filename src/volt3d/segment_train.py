@@ -21,6 +21,9 @@ every cluttered sample (``clutter.compose(props=)``), and ``props/val`` go into 
 pictures of some packages; the photographs the photo evaluation uses (``volt3d.photos``) must never be
 among them.
 
+``--widths`` sets the net's channels per stage; with ``--init`` the given segmenter is widened to them
+first by :func:`widen`, which keeps what it computes, so a wider net starts where the shipped one is.
+
 Loss: BCE + soft Dice. AdamW, linear warm-up then cosine decay, batch ``--batch`` at ``SIDE``².
 """
 
@@ -36,10 +39,11 @@ import numpy as np
 import torch
 import torch.nn.functional as F
 from PIL import Image
+from torch import nn
 
 from volt3d.data.procedural import clutter
 from volt3d.data.r2n2 import load_split, read_png_rgba
-from volt3d.segment import SIDE, SegNet, load, normalise, predict, save
+from volt3d.segment import SIDE, WIDTHS, SegNet, load, normalise, predict, save
 
 PLAIN = 0.15
 PHOTO = 0.6
@@ -210,18 +214,77 @@ def score(weights: Path, roots: list[Path], seed: int, samples: int = VAL_SAMPLE
             for k, v in validation_sets(roots, seed, samples, backgrounds).items()}
 
 
+def _grow(old: int, new: int, rng: np.random.Generator) -> np.ndarray:
+    """Which old channel each of ``new`` channels copies: the ``old`` ones, then random repeats."""
+    if new < old:
+        raise ValueError(f"cannot widen {old} channels to {new}")
+    return np.concatenate([np.arange(old), rng.integers(old, size=new - old)])
+
+
+@torch.no_grad()
+def widen(net: SegNet, widths: tuple[int, ...], seed: int = 0, noise: float = 0.01) -> SegNet:
+    """A wider :class:`SegNet` that computes what ``net`` does (Net2WiderNet, Chen et al. 2016): each new
+    channel copies an old one (its convolution's output row, its batch norm), and every consumer's input
+    weights of a copied channel are divided by its number of copies, across the skip connections too.
+    ``noise`` (relative to each weight's std) breaks the copies' symmetry, so the output moves a little."""
+    if len(widths) != len(net.widths):
+        raise ValueError(f"widths {widths}: need {len(net.widths)} stages, as the net has")
+    rng, wide = np.random.default_rng(seed), SegNet(widths)
+
+    def conv(src: nn.Conv2d, dst: nn.Conv2d, rows: np.ndarray, inputs: list[tuple[np.ndarray, int]]) -> None:
+        cols = np.concatenate([m + off for m, off in inputs])
+        scale = np.concatenate([1.0 / np.bincount(m)[m] for m, _ in inputs])
+        w = src.weight[torch.as_tensor(rows)][:, torch.as_tensor(cols)]
+        w = w * torch.as_tensor(scale, dtype=w.dtype)[None, :, None, None]
+        dst.weight.copy_(w + noise * w.std() * torch.randn(w.shape, generator=gen))
+        if src.bias is not None:
+            dst.bias.copy_(src.bias[torch.as_tensor(rows)])
+
+    def norm(src: nn.BatchNorm2d, dst: nn.BatchNorm2d, rows: np.ndarray) -> None:
+        for name in ("weight", "bias", "running_mean", "running_var"):
+            getattr(dst, name).copy_(getattr(src, name)[torch.as_tensor(rows)])
+
+    def block(src: nn.Sequential, dst: nn.Sequential, inputs: list[tuple[np.ndarray, int]], old: int,
+              new: int) -> np.ndarray:
+        mid, out = _grow(old, new, rng), _grow(old, new, rng)
+        conv(src[0], dst[0], mid, inputs)
+        norm(src[1], dst[1], mid)
+        conv(src[3], dst[3], out, [(mid, 0)])
+        norm(src[4], dst[4], out)
+        return out
+
+    gen = torch.Generator().manual_seed(seed)
+    old_w, skips, h = net.widths, [], np.arange(3)
+    for i, stage in enumerate(net.down):
+        h = block(stage, wide.down[i], [(h, 0)], old_w[i], widths[i])
+        skips.append(h)
+    h = block(net.context, wide.context, [(h, 0)], old_w[-1], widths[-1])
+    for i in range(len(net.up) - 1, -1, -1):
+        rows = _grow(old_w[i], widths[i], rng)
+        conv(net.up[i][0], wide.up[i][0], rows, [(h, 0), (skips[i], old_w[i + 1])])
+        norm(net.up[i][1], wide.up[i][1], rows)
+        h = rows
+    conv(net.head, wide.head, np.arange(1), [(h, 0)])
+    return wide.train(net.training)
+
+
 def train(roots: list[Path], out: Path, *, steps: int, batch: int = 16, lr: float = 2e-3, seed: int = 0,
           workers: int = 1, minutes: float | None = None, val_every: int = 250,
           val_samples: int = VAL_SAMPLES, init: Path | None = None,
-          backgrounds: Path | None = None, recolour: float = 0.0) -> dict:
-    """Train a :class:`SegNet` (from the weights of ``init`` if given); save the best validation's weights
+          backgrounds: Path | None = None, recolour: float = 0.0,
+          widths: tuple[int, ...] | None = None) -> dict:
+    """Train a :class:`SegNet` (from the weights of ``init`` if given, widened to ``widths`` by
+    :func:`widen` if given; else of ``widths``); save the best validation's weights
     to ``out``; returns its card (with ``init``'s card as ``started_from``)."""
     torch.manual_seed(seed)
     train_files = view_files(roots, "train")
     photos = read_backgrounds(Path(backgrounds) / "train") if backgrounds is not None else []
     props = read_props(Path(backgrounds) / "props" / "train") if backgrounds is not None else []
     vals = validation_sets(roots, seed, val_samples, backgrounds)
-    net = load(init).net.train() if init is not None else SegNet()
+    net = load(init).net.train() if init is not None else SegNet(widths or WIDTHS)
+    widened_from = None
+    if init is not None and widths is not None and tuple(widths) != net.widths:
+        widened_from, net = list(net.widths), widen(net, tuple(widths), seed)
     opt = torch.optim.AdamW(net.parameters(), lr=lr, weight_decay=1e-4)
     loader = torch.utils.data.DataLoader(Composites(train_files, batch, seed, photos, props, recolour),
                                          batch_size=None,
@@ -252,6 +315,7 @@ def train(roots: list[Path], out: Path, *, steps: int, batch: int = 16, lr: floa
                         "backgrounds": None if backgrounds is None else str(backgrounds),
                         "photo_share": PHOTO if photos else 0.0, "grey_share": GREY if photos else 0.0,
                         "props": len(props), "recolour_share": recolour,
+                        "widened_from": widened_from,
                         "started_from": _card(init)}
                 save(net, out, card)
         if done:
@@ -276,6 +340,8 @@ def main(argv: list[str] | None = None) -> int:
                    help="a folder of photographs: train/*.jpg behind some samples, val/*.jpg validate")
     p.add_argument("--recolour", type=float, default=0.0,
                    help="the share of objects and props given new colours (clutter.recolour)")
+    p.add_argument("--widths", type=int, nargs="+", default=None,
+                   help="the net's channels per stage; with --init, that net widened to them (widen)")
     p.add_argument("--score", type=Path, default=None,
                    help="train nothing: print these weights' IoU on the validation sets of --seed")
     p.add_argument("--flip", action="store_true", help="with --score: average with the mirror images")
@@ -284,7 +350,8 @@ def main(argv: list[str] | None = None) -> int:
         print(json.dumps(score(a.score, a.data, a.seed, backgrounds=a.backgrounds, flip=a.flip)))
         return 0
     train(a.data, a.out, steps=a.steps, batch=a.batch, lr=a.lr, seed=a.seed, workers=a.workers,
-          minutes=a.minutes, init=a.init, backgrounds=a.backgrounds, recolour=a.recolour)
+          minutes=a.minutes, init=a.init, backgrounds=a.backgrounds, recolour=a.recolour,
+          widths=None if a.widths is None else tuple(a.widths))
     return 0
 
 
