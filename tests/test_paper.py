@@ -373,13 +373,10 @@ def test_figures_draw_only_the_models_on_this_machine(quick, tmp_path):
 
 
 def test_restore_script_rebuilds_records_from_a_summary(quick, tmp_path):
-    import importlib.util
+    from scripts import experiment
 
     plan, summary = quick
-    path = Path(__file__).resolve().parents[1] / "experiments" / "restore_paper_records.py"
-    spec = importlib.util.spec_from_file_location("restore_paper_records", path)
-    mod = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(mod)
+    mod = experiment("restore_paper_records")
     saved = json.loads((Path(plan.results) / "paper.json").read_text())
     built = mod.build(saved, "paper.json at abc1234")
     assert set(built) == {"volt", "evolt"}

@@ -152,13 +152,9 @@ def test_evaluating_the_shipped_model_leaves_it_unchanged(fresh, tmp_path, monke
 
 
 def _fine_tune_v2():
-    import importlib.util
+    from scripts import experiment
 
-    path = Path(__file__).resolve().parents[1] / "experiments" / "fine_tune_v2.py"
-    spec = importlib.util.spec_from_file_location("fine_tune_v2", path)
-    mod = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(mod)
-    return mod
+    return experiment("fine_tune_v2")
 
 
 def test_the_shipped_model_names_the_model_it_started_from_not_itself():

@@ -3,16 +3,15 @@ experiments/backgrounds.py's reader of Qt resource bundles (GCompris's photograp
 
 from __future__ import annotations
 
-import importlib.util
 import io
 import struct
 import zlib
-from pathlib import Path
 
 import numpy as np
 import pytest
 import torch
 from PIL import Image
+from scripts import experiment
 
 from volt3d import segment
 from volt3d.data.procedural import generate as gen
@@ -63,14 +62,6 @@ def test_training_from_a_narrow_segmenter_with_wider_widths_starts_from_it_widen
     assert segment.load(tmp_path / "wide.safetensors").net.widths == (16, 20, 24, 40, 48)
 
 
-def _backgrounds():
-    path = Path(__file__).resolve().parents[1] / "experiments" / "backgrounds.py"
-    spec = importlib.util.spec_from_file_location("backgrounds", path)
-    mod = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(mod)
-    return mod
-
-
 def _rcc(files: dict[str, tuple[bytes, bool]]) -> bytes:
     """A version-3 Qt resource bundle of one directory ``pics`` holding ``files`` (name: (bytes, zlib))."""
     names, payload, offsets = b"", b"", {}
@@ -96,7 +87,7 @@ def _png(img: Image.Image) -> bytes:
 
 
 def test_rcc_files_reads_plain_and_compressed_resources_with_their_paths():
-    bg = _backgrounds()
+    bg = experiment("backgrounds")
     out = dict(bg.rcc_files(_rcc({"a.txt": (b"plain bytes", False), "b.txt": (b"packed " * 40, True)})))
     assert out == {"pics/a.txt": b"plain bytes", "pics/b.txt": b"packed " * 40}
     with pytest.raises(ValueError, match="not a Qt resource file"):
@@ -104,7 +95,7 @@ def test_rcc_files_reads_plain_and_compressed_resources_with_their_paths():
 
 
 def test_gcompris_sorts_photographs_from_cut_outs_and_leaves_out_the_categories(tmp_path):
-    bg = _backgrounds()
+    bg = experiment("backgrounds")
     photo = Image.fromarray(np.random.default_rng(0).integers(0, 255, (240, 320, 3), np.uint8))
     cut = np.zeros((300, 300, 4), np.uint8)
     cut[50:250, 50:250] = (200, 40, 40, 255)

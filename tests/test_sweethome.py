@@ -3,7 +3,6 @@ procedural objects are (a catalogue made here: a zip with a properties file and 
 
 from __future__ import annotations
 
-import importlib.util
 import json
 import shutil
 import subprocess
@@ -57,11 +56,9 @@ doorOrWindow#3=true
 
 
 def _module():
-    path = Path(__file__).resolve().parents[1] / "experiments" / "sweethome.py"
-    spec = importlib.util.spec_from_file_location("sweethome", path)
-    mod = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(mod)
-    return mod
+    from scripts import experiment
+
+    return experiment("sweethome")
 
 
 def _catalogue(tmp_path: Path) -> Path:
