@@ -38,7 +38,8 @@ DOC = ROOT / "docs" / "long-compare.md"
 FIGURE = ROOT / "docs" / "img" / "long-compare.png"
 VIEWS = (1, 2, 3, 4, 8, 24)
 GAP_S = 300  # metrics rows further apart than this are an interruption, not training
-# name -> (registered model, seed), in the order they train: the new model and the paper's pair first.
+# name -> (registered model, seed[, model overrides]), in the order they train: the new model and the
+# paper's pair first, the later candidates after.
 ARMS = {
     "evolt": ("evolt", 0),
     "vtt": ("vtt", 0),
@@ -46,7 +47,14 @@ ARMS = {
     "attsets": ("attsets", 0),
     "evolt-seed1": ("evolt", 1),
     "volt-seed1": ("volt", 1),
+    "vtt-pooled": ("vtt", 0, {"mixing": "pooled", "readout": "pooled"}),
 }
+
+
+def arm_spec(arm: str) -> tuple[str, int, dict]:
+    """(registered model, seed, model overrides) of an arm of ``ARMS``."""
+    model, seed, *rest = ARMS[arm]
+    return model, seed, (rest[0] if rest else {})
 
 
 def stopped(run: Path) -> dict | None:
@@ -92,14 +100,15 @@ def cmd_train(args) -> int:
         raise SystemExit(f"{args.data}: no ShapeNet.json; make it with "
                          "`python experiments/fine_tune_v2.py data`")
     for arm in args.arms or ARMS:
-        model, seed = ARMS[arm]
+        model, seed, overrides = arm_spec(arm)
         out = args.runs / arm
         if stopped(out):
             print(f"{arm}: done, {out}", flush=True)
             continue
         print(f"{arm}: training into {out} (load {load_avg()})", flush=True)
         cfg = load_train_config(None, None, {
-            **BASE, "model": model, "data_root": str(args.data), "out_dir": str(out), "max_steps": args.steps,
+            **BASE, "model": model, "model_overrides": overrides, "data_root": str(args.data),
+            "out_dir": str(out), "max_steps": args.steps,
             "epochs": 10_000, "val_every": 10_000, "val_every_steps": args.val_every, "val_views": 8,
             "seed": seed})
         train(cfg, resume=True, command="python " + " ".join(sys.argv))
@@ -116,7 +125,7 @@ def evaluate_arm(arm: str, run: Path, args) -> dict:
     from volt3d.evaluation import evaluate
     from volt3d.models import create_model
 
-    model, seed = ARMS[arm]
+    model, seed, overrides = arm_spec(arm)
     stop = stopped(run)
     best = run / "checkpoints" / "best"
     print(f"{arm}: testing (load {load_avg()})", flush=True)
@@ -126,8 +135,8 @@ def evaluate_arm(arm: str, run: Path, args) -> dict:
                     progress=False)
     config = json.loads((run / "config.json").read_text()) if (run / "config.json").is_file() else {}
     threads = config.get("threads") or os.cpu_count()  # what it trained with (torch's default: every core)
-    return {"model": model, "seed": seed, "run": os.path.relpath(run, ROOT),
-            "parameters": sum(p.numel() for p in create_model(model, "small").parameters()),
+    return {"model": model, "seed": seed, "overrides": overrides, "run": os.path.relpath(run, ROOT),
+            "parameters": sum(p.numel() for p in create_model(model, "small", **overrides).parameters()),
             "steps": stop["step"],
             "s_per_step": round(stop["profile"]["step"] / (stop["step"] - resumed_at(run)), 3),
             "threads": threads, "bf16": bool(config.get("bf16")),  # as trained: fp32 where bf16 is emulated
@@ -209,10 +218,14 @@ def doc(record: dict) -> str:
                  f"{pri['real']['category']:.3f} / {pri['real']['global']:.3f}", ""])
     missing = [a for a in ARMS if a not in arms]
     best = {v: max(arms, key=lambda a: arms[a]["test"][str(v)]["iou"]) for v in VIEWS}
-    leads = [v for v in VIEWS if best[v] == "vtt"]
-    verdict = (f"Test IoU, the best arm at each view count: {', '.join(f'{v}: {best[v]}' for v in VIEWS)}. "
-               + ("VTT leads every finished arm at every view count." if len(leads) == len(VIEWS) else
-                  f"VTT leads at {len(leads)} of {len(VIEWS)} view counts.") if "vtt" in arms else "")
+    new = [a for a in arms if arm_spec(a)[0] == "vtt"]  # the candidates beyond the paper's systems
+    leads = {a: sum(best[v] == a for v in VIEWS) for a in new}
+    verdict = " ".join([f"Test IoU, the best arm at each view count: "
+                        f"{', '.join(f'{v}: {best[v]}' for v in VIEWS)}."]
+                       + [f"{a} leads every finished arm at every view count." if n == len(VIEWS) else
+                          f"{a} leads at {n} of {len(VIEWS)} view counts." for a, n in leads.items()]
+                       + [f"{a} is VTT with " + ", ".join(f"{k}={v}" for k, v in arm_spec(a)[2].items())
+                          + " (docs/view-tokens.md)." for a in new if arm_spec(a)[2]])
     return "\n".join([
         "# The long comparison at equal budget (issue 27)", "",
         "Made by `python experiments/fine_tune_v2.py data`, `python experiments/long_compare.py train`, "

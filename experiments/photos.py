@@ -90,7 +90,7 @@ def cmd_segmenter(args) -> int:
     card = train(roots, out, steps=args.steps, minutes=args.minutes,
                  workers=args.workers, lr=args.lr, seed=args.seed, init=args.init,
                  backgrounds=args.backgrounds, recolour=args.recolour,
-                 widths=None if args.widths is None else tuple(args.widths))
+                 widths=None if args.widths is None else tuple(args.widths), close=args.close)
     card.update(machine=machine(), load=load_avg(), command="python " + " ".join(sys.argv),
                 data=[os.path.relpath(Path(r).resolve(), ROOT) for r in roots])
     out.with_suffix(".json").write_text(json.dumps(card, indent=1) + "\n")
@@ -385,6 +385,8 @@ def main(argv: list[str] | None = None) -> int:
     s.add_argument("--recolour", type=float, default=0.0, help="share of objects and props recoloured")
     s.add_argument("--widths", type=int, nargs="+", default=None,
                    help="channels per stage; with --init, that segmenter widened to them")
+    s.add_argument("--close", type=float, default=0.0,
+                   help="share of photographs cropped close-up (clutter.photo_crop); adds a validation set")
     s.add_argument("--more-data", nargs="*", type=Path, default=[],
                    help="more roots (e.g. runs/sweethome/data-photo) whose renders train and validate it; "
                         "each gives as many renders as data-photo (drawn, or repeated)")

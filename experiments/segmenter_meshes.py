@@ -7,6 +7,7 @@ the held-out photographs and props of ``backgrounds-2`` and in procedural scenes
         stage6=runs/photos/segmenter-6.safetensors          # results/segmenter/meshes.json
     python experiments/segmenter_meshes.py --weights stage6=... stage7=runs/photos/segmenter-7.safetensors \\
         --backgrounds runs/photos/backgrounds-salient --out results/segmenter/meshes-salient.json
+    python experiments/segmenter_meshes.py --weights ... --close --out results/segmenter/meshes-9.json
 
 Each segmenter is run through the user's path (``volt3d.segment.Segmenter``: the mirror average, then the
 colour refinement at ``volt3d.segment.COLOUR`` or, for the ``, no colour`` rows, none; the cleaning) on
@@ -40,6 +41,9 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--samples", type=int, default=256)
     p.add_argument("--seed", type=int, default=11)
     p.add_argument("--out", type=Path, default=OUT, help="the record to write")
+    p.add_argument("--close", action="store_true",
+                   help="also a set over close-ups of the held-out photographs (clutter.photo_crop), drawn "
+                        "after the others, which stay the same")
     a = p.parse_args(argv)
     files = view_files([a.meshes / "data-photo", a.meshes / "data-r2n2"], "test")
     photos, props = read_backgrounds(a.backgrounds / "val"), read_props(a.backgrounds / "props" / "val")
@@ -47,6 +51,10 @@ def main(argv: list[str] | None = None) -> int:
     sets = {"over held-out photographs": [sample(files, rng, photos=photos, photo_share=1.0, props=props)
                                           for _ in range(a.samples)],
             "procedural scenes": [sample(files, rng) for _ in range(a.samples)]}
+    if a.close:
+        sets["over close-ups of held-out photographs"] = [
+            sample(files, rng, photos=photos, photo_share=1.0, props=props, close=1.0)
+            for _ in range(a.samples)]
     record = {"machine": machine(), "load": load_avg(), "command": "python " + " ".join(sys.argv),
               "test objects": len({f.parent.parent.name for f in files}), "samples": a.samples, "rows": {}}
     for spec in a.weights:

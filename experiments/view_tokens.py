@@ -34,6 +34,8 @@ ARMS = {
     "vtt, 1 token per view": ("vtt", {"tokens": 1}),
     "vtt, linear head": ("vtt", {"upsample": "linear"}),
     "vtt, joint attention": ("vtt", {"mixing": "joint"}),
+    "vtt, pooled readout": ("vtt", {"readout": "pooled"}),
+    "vtt, pooled mixing and readout": ("vtt", {"mixing": "pooled", "readout": "pooled"}),
 }
 
 

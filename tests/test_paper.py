@@ -512,3 +512,9 @@ def test_the_long_comparison_section_answers_c1_against_the_seed_spread(tmp_path
     assert "**C1 at 1 view**: EVolT − VolT = -0.010 IoU" in text and "reversed" in text
     assert "**evolt against AttSets**: +0.070 IoU at 1 view, +0.052 at 24 views." in text
     assert "AMD EPYC, family 26" in text and "0.400 / 0.190" in text
+    arms["vtt-pooled"] = _arm("vtt", 0, 0.60, 0.66) | {"overrides": {"readout": "pooled"}}
+    path.write_text(json.dumps({"steps": 15000, "arms": arms, "priors": priors}))
+    text = long_training(path, 2000)  # a variant is its own line, not a seed of its model
+    assert "**vtt-pooled** (vtt with readout=pooled) **against AttSets**: +0.100 IoU at 1 view, +0.010" \
+        in text
+    assert "**vtt against AttSets**" not in text and "**C1 at 24 views**: EVolT − VolT = -0.016" in text

@@ -360,6 +360,38 @@ def test_photo_crop_takes_a_part_of_the_photograph_at_the_scene_size():
     assert min(means) < 0.4 and max(means) > 0.6  # different parts of the photograph, not one fixed frame
 
 
+def test_a_close_up_crop_takes_at_most_a_third_of_the_photograph_and_close_0_changes_nothing():
+    y, x = np.mgrid[0:900, 0:1200]
+    photo = np.stack([x * 255 // 1199, y * 255 // 899, np.zeros_like(x)], -1).astype(np.uint8)
+    spans = []
+    for close in (0.0, 1.0):
+        rng = np.random.default_rng(3)
+        crops = [clutter.photo_crop(photo, rng, 96, 96, close) for _ in range(30)]
+        spans.append([float(np.ptp(c[..., 1])) * 899 for c in crops])  # the crop's height in photo pixels
+    assert min(spans[0]) > 0.35 * 900 - 10 and max(spans[1]) < 0.35 * 900 + 10  # close-ups: at most 0.35
+    assert np.median(spans[1]) < 0.25 * 900 < np.median(spans[0])
+    assert min(spans[1]) > clutter.CLOSE_PIXELS * 96 - 10  # never enlarged much more than 1 / CLOSE_PIXELS
+    old, new = np.random.default_rng(5), np.random.default_rng(5)  # close = 0: the stream of before
+    assert np.array_equal(clutter.photo_crop(photo, old, 64, 64), clutter.photo_crop(photo, new, 64, 64, 0.0))
+    assert old.random() == new.random()
+
+
+def test_segment_train_validates_on_close_ups_too_and_keeps_the_other_sets(tmp_path):
+    from volt3d.segment_train import validation_sets
+
+    for split, colour in (("train", (200, 30, 30)), ("val", (30, 30, 200))):
+        (tmp_path / "bg" / split).mkdir(parents=True)
+        Image.new("RGB", (400, 300), colour).save(tmp_path / "bg" / split / "a.jpg")
+    root = gen.generate_dataset(tmp_path / "d", per_category=5, seed=2, categories=["chair"], progress=False)
+    before = validation_sets([root], 0, 3, tmp_path / "bg")
+    after = validation_sets([root], 0, 3, tmp_path / "bg", close=0.5)
+    assert set(after) == set(before) | {"val_close_mask_iou"}
+    for k in before:
+        assert all(torch.equal(a, b) for a, b in zip(before[k], after[k], strict=True))
+    rgb, cover = after["val_close_mask_iou"]
+    assert rgb.shape == (3, segment.SIDE, segment.SIDE, 3) and float(cover.max()) > 0.9
+
+
 def test_compose_over_a_photograph_keeps_the_photograph_where_the_object_is_not(sample_root):
     rgba = _render(sample_root)
     photo = np.full((200, 200, 3), (10, 200, 30), np.uint8)  # a green photograph

@@ -7,7 +7,7 @@ import pytest
 import torch
 
 from volt3d.models import create_model
-from volt3d.models.tokens import ConvHead
+from volt3d.models.tokens import ConvHead, ViewPool
 
 
 def _views(B: int, M: int, seed: int = 1) -> torch.Tensor:
@@ -15,7 +15,9 @@ def _views(B: int, M: int, seed: int = 1) -> torch.Tensor:
 
 
 @pytest.mark.parametrize("options", [{"mixing": "joint"}, {"upsample": "linear"}, {"tokens": 1},
-                                     {"tokens": 2, "mixing": "joint", "upsample": "linear"}])
+                                     {"tokens": 2, "mixing": "joint", "upsample": "linear"},
+                                     {"mixing": "pooled"}, {"readout": "pooled"},
+                                     {"mixing": "pooled", "readout": "pooled"}])
 def test_every_option_keeps_the_output_and_its_view_order_invariance(options):
     torch.manual_seed(0)
     model = create_model("vtt", "small", **options).eval()
@@ -64,6 +66,34 @@ def test_bad_options_are_refused_naming_the_option():
         create_model("vtt", "small", conv_widths=(32, 16))
     with pytest.raises(ValueError, match="tokens"):
         create_model("vtt", "small", tokens=0)
+    with pytest.raises(ValueError, match="readout"):
+        create_model("vtt", "small", readout="mean")
+
+
+def test_view_pool_weighs_each_feature_over_the_views_and_gives_one_view_back():
+    torch.manual_seed(0)
+    pool = ViewPool(8)
+    x = torch.randn(2, 5, 3, 8)
+    out = pool(x)
+    assert out.shape == (2, 3, 8)
+    lo, hi = x.min(1).values, x.max(1).values  # a convex mix of the views, feature by feature
+    assert ((out >= lo - 1e-6) & (out <= hi + 1e-6)).all()
+    torch.testing.assert_close(pool(x[:, [3, 1, 4, 0, 2]]), out)
+    torch.testing.assert_close(pool(x[:, :1]), x[:, 0])
+    with torch.no_grad():  # scores that favour the view with the largest feature: pooling moves towards it
+        pool.score.weight.copy_(torch.eye(8) * 20)
+        pool.score.bias.zero_()
+    torch.testing.assert_close(pool(x), hi, atol=0.05, rtol=0)
+
+
+def test_a_pooled_readout_gives_the_decoder_one_token_per_cell_whatever_the_view_count():
+    model = create_model("vtt", "small", mixing="pooled", readout="pooled").eval()
+    H, T, N = model.cfg.heads, model.cfg.tokens ** 2, model.cfg.num_queries
+    for M in (1, 6):
+        with torch.no_grad():
+            _, attn = model(_views(1, M), return_attention=True)
+        assert attn["encoder"] == []  # no attention across views to analyse
+        assert [s.shape for s in attn["decoder"]] == [(1, H, N, T)] * model.cfg.dec_layers
 
 
 def test_near_evolt_small_in_size():

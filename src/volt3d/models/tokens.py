@@ -12,7 +12,13 @@ Where it departs from EVolT (:mod:`volt3d.models.volt`), each a named option of 
   x^m (Eq. 1); ``tokens=1`` is one token per view.
 - ``mixing``: how the encoder mixes tokens. ``factorised``: each block attends within a view over
   its T cells, then across the M views at each cell (divided space/view attention), cost
-  O(M·T² + M²·T); ``joint``: one attention over all M·T tokens, O((M·T)²).
+  O(M·T² + M²·T); ``joint``: one attention over all M·T tokens, O((M·T)²); ``pooled``: attention
+  within a view, then AttSets' feature-wise attention pooling over the M views at each cell
+  (:class:`ViewPool`; Yang et al., IJCV 2020), its result added back to every view's token (a DeepSets
+  layer), cost O(M·T²): linear in M, and no query across views.
+- ``readout``: what the volume decoder cross-attends to. ``all``: the M·T encoder tokens; ``pooled``:
+  T tokens, each cell pooled over the views by :class:`ViewPool`, so that the decoder's cost does not
+  grow with M.
 - ``upsample``: ``conv`` decodes the g³ query grid by transposed 3-D convolutions (stride 2, widths
   ``conv_widths``) to 32³; ``linear`` is the paper's linear head and stitching (Sec. 3.3).
 - pre-norm blocks (the ``norm_first`` departure of the VolT family, :class:`EncoderBlock`).
@@ -38,8 +44,9 @@ from volt3d.models.view_embedding import build_trunk
 from volt3d.models.view_encoder import FeedForward, MultiHeadAttention
 from volt3d.models.volume_decoder import VolumeDecoder, VolumeHead, grid_side
 
-MIXING = ("factorised", "joint")
+MIXING = ("factorised", "joint", "pooled")
 UPSAMPLE = ("conv", "linear")
+READOUT = ("all", "pooled")
 
 
 @dataclass(frozen=True)
@@ -52,7 +59,8 @@ class TokenConfig:
     small_channels: tuple[int, ...] = (64, 128, 256)  # widths of the small CNN's stages
     small_stem: int = 4  # stride of the small CNN's first stage (> 2: a patchify stem)
     tokens: int = 4  # t: each view's CNN map average-pooled to t×t cells, T = t² tokens per view
-    mixing: str = "factorised"  # encoder attention: factorised (within a view, then across views) | joint
+    mixing: str = "factorised"  # encoder attention: factorised (within a view, then across) | joint | pooled
+    readout: str = "all"  # the decoder's memory: all (M·T tokens) | pooled (T, each cell pooled over views)
     upsample: str = "conv"  # query grid to 32³: conv (transposed 3-D convolutions) | linear (paper's head)
     conv_widths: tuple[int, ...] = (64, 32, 8)  # channels of the transposed convolutions, one per ×2 stage
     d: int = 128  # model width: tokens, volume queries and every block's output
@@ -80,11 +88,26 @@ def paper(**fields) -> TokenConfig:
 PRESETS = {"small": small, "paper": paper}
 
 
+class ViewPool(nn.Module):
+    """AttSets' aggregation at each cell: scores c_{m,t} = W x_{m,t} + b, weights s = softmax over the M
+    views, feature by feature, output o_t = Σ_m s_{m,t} ⊙ x_{m,t}. x (B, M, T, d) -> (B, T, d); the same
+    for any order of the views, and for M = 1 the view itself."""
+
+    def __init__(self, d: int):
+        super().__init__()
+        self.score = nn.Linear(d, d)
+
+    def forward(self, x: torch.Tensor) -> torch.Tensor:
+        weights = self.score(x).float().softmax(dim=1)
+        return (x.float() * weights).sum(dim=1).to(x.dtype)
+
+
 class TokenBlock(nn.Module):
     """One pre-norm encoder block over x (B, M, T, d): attention (``mixing``), then an FFN.
 
     factorised: X += SpaceAttn(Norm(X)) within each view, X += ViewAttn(Norm(X)) across views at each
-    cell; joint: X += Attn(Norm(X)) over all M·T tokens. Returns x and, if asked, the view-attention
+    cell; joint: X += Attn(Norm(X)) over all M·T tokens; pooled: X += SpaceAttn(Norm(X)) within each
+    view, then X_m += W_o ViewPool(Norm(X)) for every view m. Returns x and, if asked, the view-attention
     scores averaged over cells (B, H, M, M) (factorised only; rows sum to 1).
     """
 
@@ -95,6 +118,9 @@ class TokenBlock(nn.Module):
         self.norm1 = nn.LayerNorm(d)
         if mixing == "factorised":
             self.view_attn = MultiHeadAttention(d=d, heads=heads, dropout=dropout)
+        elif mixing == "pooled":
+            self.pool, self.pool_out = ViewPool(d), nn.Linear(d, d)
+        if mixing != "joint":
             self.norm_view = nn.LayerNorm(d)
         self.ffn = FeedForward(d=d, d_ff=d_ff, dropout=dropout)
         self.norm2 = nn.LayerNorm(d)
@@ -107,6 +133,10 @@ class TokenBlock(nn.Module):
         if self.mixing == "joint":
             h = self.norm1(x.reshape(B, M * T, d))
             x = x + self.drop(self.attn(h, h)[0]).view(B, M, T, d)
+        elif self.mixing == "pooled":
+            h = self.norm1(x.reshape(B * M, T, d))
+            x = x + self.drop(self.attn(h, h)[0]).view(B, M, T, d)
+            x = x + self.drop(self.pool_out(self.pool(self.norm_view(x))))[:, None]
         else:
             h = self.norm1(x.reshape(B * M, T, d))
             x = x + self.drop(self.attn(h, h)[0]).view(B, M, T, d)
@@ -148,7 +178,8 @@ class ConvHead(nn.Module):
 
 class ViewTokenTransformer(nn.Module):
     """``model(images)`` -> logits (B, 32, 32, 32) indexed [x, y, z]; with ``return_attention=True``
-    also ``{"encoder": [(B, H, M, M)] per block (factorised mixing), "decoder": [(B, H, N, M·T)]}``."""
+    also ``{"encoder": [(B, H, M, M)] per block (factorised mixing), "decoder": [(B, H, N, M·T)]}``
+    (``readout=pooled``: (B, H, N, T))."""
 
     def __init__(self, cfg: TokenConfig, name: str = "vtt"):
         super().__init__()
@@ -161,6 +192,7 @@ class ViewTokenTransformer(nn.Module):
         self.blocks = nn.ModuleList(TokenBlock(d=cfg.d, heads=cfg.heads, d_ff=cfg.d_ff, mixing=cfg.mixing,
                                                dropout=cfg.dropout) for _ in range(cfg.enc_layers))
         self.norm = nn.LayerNorm(cfg.d)
+        self.readout = ViewPool(cfg.d) if cfg.readout == "pooled" else None
         self.decoder = VolumeDecoder(d=cfg.d, heads=cfg.heads, d_ff=cfg.d_ff, layers=cfg.dec_layers,
                                      num_queries=cfg.num_queries, dropout=cfg.dropout, norm_first=True)
         if cfg.upsample == "conv":
@@ -182,7 +214,8 @@ class ViewTokenTransformer(nn.Module):
             x, scores = block(x, need_weights=return_attention)
             if scores is not None:
                 enc_scores.append(scores)
-        y, dec_scores = self.decoder(self.norm(x.reshape(B, -1, self.cfg.d)), need_weights=return_attention)
+        memory = self.norm(x) if self.readout is None else self.readout(self.norm(x))  # (B, M|1, T, d)
+        y, dec_scores = self.decoder(memory.reshape(B, -1, self.cfg.d), need_weights=return_attention)
         logits = self.head(y)
         return (logits, {"encoder": enc_scores, "decoder": dec_scores}) if return_attention else logits
 
@@ -194,6 +227,8 @@ def vtt_config(preset: str, overrides: dict) -> TokenConfig:
     cfg = apply_overrides(PRESETS[preset](), overrides)
     if cfg.mixing not in MIXING:
         raise ValueError(f"vtt: mixing must be one of {', '.join(MIXING)}, found {cfg.mixing!r}")
+    if cfg.readout not in READOUT:
+        raise ValueError(f"vtt: readout must be one of {', '.join(READOUT)}, found {cfg.readout!r}")
     if cfg.upsample not in UPSAMPLE:
         raise ValueError(f"vtt: upsample must be one of {', '.join(UPSAMPLE)}, found {cfg.upsample!r}")
     if cfg.tokens < 1:

@@ -178,7 +178,8 @@ LONG_VIEWS = ("1", "24")
 
 
 def _arm_iou(arms: dict, model: str, views: str) -> list[float]:
-    return [a["test"][views]["iou"] for a in arms.values() if a["model"] == model]
+    """The test IoU at ``views`` of each seed of ``model`` at its preset (arms with overrides left out)."""
+    return [a["test"][views]["iou"] for a in arms.values() if a["model"] == model and not a.get("overrides")]
 
 
 def long_training(path: Path, paper_steps: int) -> str:
@@ -220,10 +221,16 @@ def long_training(path: Path, paper_steps: int) -> str:
     if "attsets" in arms:
         att = arms["attsets"]["test"]
         for m in ("evolt", "volt", "vtt"):
-            if any(a["model"] == m for a in arms.values()):
+            if _arm_iou(arms, m, "24"):
                 d = [f"{sum(_arm_iou(arms, m, v)) / len(_arm_iou(arms, m, v)) - att[v]['iou']:+.3f}"
                      for v in LONG_VIEWS]
                 lines.append(f"- **{m} against AttSets**: {d[0]} IoU at 1 view, {d[1]} at 24 views.")
+        for name, a in arms.items():  # variants: one arm each, named by the comparison
+            if a.get("overrides"):
+                d = [f"{a['test'][v]['iou'] - att[v]['iou']:+.3f}" for v in LONG_VIEWS]
+                opts = ", ".join(f"{k}={v}" for k, v in a["overrides"].items())
+                lines.append(f"- **{name}** ({a['model']} with {opts}) **against AttSets**: {d[0]} IoU at "
+                             f"1 view, {d[1]} at 24 views.")
     else:
         lines.append("- **Transformers against AttSets**: not measured yet (the AttSets arm has not "
                      "finished).")

@@ -30,6 +30,7 @@ from scipy import ndimage
 
 FILL = (0.35, 0.7)
 SCENES = ("room", "outdoor", "leaves", "noise")
+CLOSE_PIXELS = 0.75  # a close-up crop's shorter side, at least, as a share of the output's (photo_crop)
 
 
 def _colour(rng: np.random.Generator, grey: float | None = None) -> np.ndarray:
@@ -194,11 +195,18 @@ def _flat_shapes(canvas: np.ndarray, rng: np.random.Generator) -> None:
         canvas[inside] = _colour(rng) * rng.uniform(0.7, 1.1)
 
 
-def photo_crop(photo: np.ndarray, rng: np.random.Generator, h: int, w: int) -> np.ndarray:
+def photo_crop(photo: np.ndarray, rng: np.random.Generator, h: int, w: int,
+               close: float = 0.0) -> np.ndarray:
     """A random crop of ``photo`` (uint8 (H, W, 3)), 0.35-1 of its shorter side, maybe mirrored, resized
-    to (h, w): float32 in [0, 1]."""
+    to (h, w): float32 in [0, 1]. With probability ``close``, a close-up instead: the crop's shorter side
+    drawn log-uniformly from ``CLOSE_PIXELS`` of the output's (at most that much enlarged) up to 0.35 of
+    the photo's, so that the photograph's own things (a wall's bricks, a table's coins) come at the size of
+    the object or larger, as in a photo taken from near. ``close = 0`` draws nothing more from ``rng``."""
     ph, pw = photo.shape[:2]
     side = rng.uniform(0.35, 1.0) * min(ph, pw)
+    if close > 0 and rng.random() < close:
+        low, high = CLOSE_PIXELS * min(h, w), 0.35 * min(ph, pw)
+        side = float(np.exp(rng.uniform(np.log(low), np.log(high)))) if low < high else min(low, ph, pw)
     ch, cw = (side, side * w / h) if w <= h else (side * h / w, side)
     ch, cw = min(ch, ph), min(cw, pw)
     y0, x0 = rng.uniform(0, ph - ch), rng.uniform(0, pw - cw)
@@ -210,7 +218,7 @@ def photo_crop(photo: np.ndarray, rng: np.random.Generator, h: int, w: int) -> n
 def compose(rgba: np.ndarray, rng: np.random.Generator, size: int | tuple[int, int] = 192,
             distractors: Sequence[np.ndarray] = (), *, fill: tuple[float, float] = FILL,
             shadow: float = 0.7, background: np.ndarray | None = None,
-            props: Sequence[np.ndarray] = ()) -> tuple[np.ndarray, np.ndarray]:
+            props: Sequence[np.ndarray] = (), close: float = 0.0) -> tuple[np.ndarray, np.ndarray]:
     """The object render ``rgba`` (uint8 (H, W, 4)) in a random scene of ``size`` (side or (h, w)):
     returns (rgb uint8 (h, w, 3), coverage float32 (h, w) in [0, 1]). ``distractors``: other RGBA renders
     placed smaller around it (each used with probability 0.6); ``shadow``: the probability of a ground
@@ -218,7 +226,8 @@ def compose(rgba: np.ndarray, rng: np.random.Generator, size: int | tuple[int, i
     ``background``: a photograph (uint8 (H', W', 3)) to crop the scene from instead of a procedural one
     (:func:`photo_crop`). ``props``: cut-outs of things that are not the object (RGBA uint8: animals, food,
     signs), each pasted behind it anywhere in the frame at 0.3-1.2 of its size, maybe cut by the frame:
-    the salient things of a photograph, which a segmenter must leave out."""
+    the salient things of a photograph, which a segmenter must leave out. ``close``: the probability of a
+    close-up crop of ``background`` (:func:`photo_crop`)."""
     h, w = (size, size) if isinstance(size, int) else size
     longest = rng.uniform(*fill) * min(h, w)
     obj = scaled(rgba, longest)
@@ -230,7 +239,7 @@ def compose(rgba: np.ndarray, rng: np.random.Generator, size: int | tuple[int, i
         canvas = scene(rng, h, w, horizon)
         _flat_shapes(canvas, rng)
     else:
-        canvas = photo_crop(background, rng, h, w)
+        canvas = photo_crop(background, rng, h, w, close)
     for prop in props:
         cut = scaled(prop, longest * rng.uniform(0.3, 1.2))
         paste(canvas, cut, int(rng.uniform(-0.3, 1.0) * h - 0.35 * cut.shape[0]),
