@@ -2,10 +2,11 @@
 
     .venv/bin/python benchmarks/bench_vtt.py            # -> benchmarks/vtt.json
 
-Both small presets, fp32, batch 1 (one object, as `volt3d reconstruct`), M = 1, 8, 24 views; the model
-forward only (image decoding and masking are the same for both). Weights do not change the cost, so the
-models are freshly built. The two are timed interleaved, each the median of ``REPS`` after warm-up, so
-that load from other processes hits both alike; the load average at start and end is recorded.
+The small presets of EVolT, VTT and VTT with AttSets' pooling (``vtt-pooled``: mixing=pooled,
+readout=pooled), fp32, batch 1 (one object, as `volt3d reconstruct`), M = 1, 8, 24 views; the model
+forward only (image decoding and masking are the same for all). Weights do not change the cost, so the
+models are freshly built. They are timed interleaved, each the median of ``REPS`` after warm-up, so
+that load from other processes hits all alike; the load average at start and end is recorded.
 """
 
 from __future__ import annotations
@@ -24,6 +25,8 @@ from volt3d.models import create_model
 VIEWS = (1, 8, 24)
 REPS = 15
 OUT = Path(__file__).resolve().parent / "vtt.json"
+MODELS = {"evolt": ("evolt", {}), "vtt": ("vtt", {}),
+          "vtt-pooled": ("vtt", {"mixing": "pooled", "readout": "pooled"})}
 
 
 def _cpu() -> str:
@@ -36,7 +39,7 @@ def _cpu() -> str:
 @torch.inference_mode()
 def main() -> int:
     torch.manual_seed(0)
-    models = {n: create_model(n, "small").eval() for n in ("evolt", "vtt")}
+    models = {n: create_model(m, "small", **o).eval() for n, (m, o) in MODELS.items()}
     load0 = os.getloadavg()
     rows = {}
     for m in VIEWS:
@@ -51,7 +54,8 @@ def main() -> int:
                 times[n].append(time.perf_counter() - t)
         med = {n: statistics.median(v) * 1000 for n, v in times.items()}
         rows[str(m)] = {**{f"{n}_ms": round(v, 2) for n, v in med.items()},
-                        "vtt_over_evolt": round(med["vtt"] / med["evolt"], 2)}
+                        **{f"{n}_over_evolt": round(v / med["evolt"], 2)
+                           for n, v in med.items() if n != "evolt"}}
         print(m, rows[str(m)], flush=True)
     record = {"cpu": _cpu(), "threads": torch.get_num_threads(), "torch": torch.__version__,
               "load_start": [round(v, 2) for v in load0], "load_end": [round(v, 2) for v in os.getloadavg()],

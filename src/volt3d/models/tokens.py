@@ -214,7 +214,8 @@ class ViewTokenTransformer(nn.Module):
             x, scores = block(x, need_weights=return_attention)
             if scores is not None:
                 enc_scores.append(scores)
-        memory = self.norm(x) if self.readout is None else self.readout(self.norm(x))  # (B, M|1, T, d)
+        x = self.norm(x)
+        memory = x if self.readout is None else self.readout(x)  # (B, M, T, d), pooled (B, T, d)
         y, dec_scores = self.decoder(memory.reshape(B, -1, self.cfg.d), need_weights=return_attention)
         logits = self.head(y)
         return (logits, {"encoder": enc_scores, "decoder": dec_scores}) if return_attention else logits
