@@ -90,7 +90,8 @@ def cmd_segmenter(args) -> int:
     card = train(roots, out, steps=args.steps, minutes=args.minutes,
                  workers=args.workers, lr=args.lr, seed=args.seed, init=args.init,
                  backgrounds=args.backgrounds, recolour=args.recolour,
-                 widths=None if args.widths is None else tuple(args.widths), close=args.close)
+                 widths=None if args.widths is None else tuple(args.widths), close=args.close,
+                 grey_pairs=args.grey_pairs)
     card.update(machine=machine(), load=load_avg(), command="python " + " ".join(sys.argv),
                 data=[os.path.relpath(Path(r).resolve(), ROOT) for r in roots])
     out.with_suffix(".json").write_text(json.dumps(card, indent=1) + "\n")
@@ -387,6 +388,8 @@ def main(argv: list[str] | None = None) -> int:
                    help="channels per stage; with --init, that segmenter widened to them")
     s.add_argument("--close", type=float, default=0.0,
                    help="share of photographs cropped close-up (clutter.photo_crop); adds a validation set")
+    s.add_argument("--grey-pairs", type=float, default=0.0,
+                   help="share of samples over a photograph with both it and the object made grey")
     s.add_argument("--more-data", nargs="*", type=Path, default=[],
                    help="more roots (e.g. runs/sweethome/data-photo) whose renders train and validate it; "
                         "each gives as many renders as data-photo (drawn, or repeated)")

@@ -30,6 +30,23 @@ RUNS = ROOT / "runs"
 OUT = ROOT / "results" / "segmenter" / "meshes.json"
 
 
+def grey_sample(files: list[Path], rng: np.random.Generator, photos: list[np.ndarray],
+                props: list[np.ndarray]) -> tuple[np.ndarray, np.ndarray]:
+    """A composite as ``segment_train.sample`` makes over a photograph, but the object grey (the white and
+    grey of untextured models) and the photograph grey too: the hardest pairing of the two."""
+    from volt3d.data.procedural import clutter
+    from volt3d.data.r2n2 import read_png_rgba
+    from volt3d.segment import SIDE
+
+    obj, *others = (read_png_rgba(files[int(i)]) for i in rng.choice(len(files), 3, replace=False))
+    obj = clutter.recolour(obj, rng, kind="grey")
+    photo = photos[int(rng.integers(len(photos)))]
+    photo = np.repeat(photo.mean(-1, keepdims=True), 3, -1).astype(np.uint8)
+    extra = [props[int(i)] for i in rng.integers(len(props), size=rng.integers(4))]
+    rgb, cover = clutter.compose(obj, rng, SIDE, others, background=photo, props=extra, close=0.5)
+    return clutter.jpeg(np.ascontiguousarray(rgb), 90), cover
+
+
 def main(argv: list[str] | None = None) -> int:
     from volt3d.segment import COLOUR, Segmenter, load
     from volt3d.segment_train import read_backgrounds, read_props, sample, view_files
@@ -41,6 +58,9 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--samples", type=int, default=256)
     p.add_argument("--seed", type=int, default=11)
     p.add_argument("--out", type=Path, default=OUT, help="the record to write")
+    p.add_argument("--grey", action="store_true",
+                   help="also a set of grey objects (clutter.recolour grey) over grey held-out photographs, "
+                        "drawn after the others")
     p.add_argument("--close", action="store_true",
                    help="also a set over close-ups of the held-out photographs (clutter.photo_crop), drawn "
                         "after the others, which stay the same")
@@ -55,6 +75,9 @@ def main(argv: list[str] | None = None) -> int:
         sets["over close-ups of held-out photographs"] = [
             sample(files, rng, photos=photos, photo_share=1.0, props=props, close=1.0)
             for _ in range(a.samples)]
+    if a.grey:
+        sets["grey objects over grey held-out photographs"] = [grey_sample(files, rng, photos, props)
+                                                              for _ in range(a.samples)]
     record = {"machine": machine(), "load": load_avg(), "command": "python " + " ".join(sys.argv),
               "test objects": len({f.parent.parent.name for f in files}), "samples": a.samples, "rows": {}}
     for spec in a.weights:

@@ -390,6 +390,15 @@ def test_segment_train_validates_on_close_ups_too_and_keeps_the_other_sets(tmp_p
         assert all(torch.equal(a, b) for a, b in zip(before[k], after[k], strict=True))
     rgb, cover = after["val_close_mask_iou"]
     assert rgb.shape == (3, segment.SIDE, segment.SIDE, 3) and float(cover.max()) > 0.9
+    greys = validation_sets([root], 0, 3, tmp_path / "bg", close=0.5, grey_pairs=0.5)
+    assert list(greys) == [*after, "val_grey_mask_iou"]
+    assert all(torch.equal(a, b) for a, b in zip(after["val_close_mask_iou"], greys["val_close_mask_iou"],
+                                                 strict=True))
+    for key, low in (("val_close_mask_iou", False), ("val_grey_mask_iou", True)):
+        rgb, cover = greys[key]
+        spread = (rgb.float() - rgb.float().mean(-1, keepdim=True)).abs().amax(-1)
+        background = float(spread[cover < 0.01].median())  # the blue photograph, or it made grey
+        assert (background < 20) if low else (background > 60), (key, background)
 
 
 def test_compose_over_a_photograph_keeps_the_photograph_where_the_object_is_not(sample_root):

@@ -105,14 +105,16 @@ def plain_scene(rgba: np.ndarray, rng: np.random.Generator, side: int) -> tuple[
 def sample(files: list[Path], rng: np.random.Generator, side: int = SIDE,
            photos: list[np.ndarray] = (), photo_share: float = PHOTO,
            props: list[np.ndarray] = (), recolour: float = 0.0,
-           close: float = 0.0) -> tuple[np.ndarray, np.ndarray]:
+           close: float = 0.0, grey_pairs: float = 0.0) -> tuple[np.ndarray, np.ndarray]:
     """One training composite: (rgb uint8 (side, side, 3), coverage float32 (side, side)); over one of
     ``photos`` with probability ``photo_share`` of the cluttered ones, when there are photos (grey with
     probability ``GREY``), with 0 to ``MAX_PROPS`` of ``props`` behind the object. With probability
     ``recolour`` each of the object, the other objects and the props gets new colours of its own
     (:func:`clutter.recolour`, textures cropped from ``photos``), drawn from a generator of their own: for
     one ``rng`` state every ``recolour`` > 0 makes the same scene and coverage. ``close``: the share of
-    photographs cropped close (:func:`clutter.photo_crop`)."""
+    photographs cropped close (:func:`clutter.photo_crop`); ``grey_pairs``: the share of those over a
+    photograph where both are made grey (the object by :func:`clutter.recolour`'s ``grey``): untextured
+    white and grey models in a grey photograph, the hardest pairing."""
     pick = rng.choice(len(files), 3, replace=False)
     obj, *others = (read_png_rgba(files[int(i)]) for i in pick)
     paint = np.random.default_rng(int(rng.integers(2**63))) if recolour > 0 else None  # the scene stays
@@ -125,6 +127,9 @@ def sample(files: list[Path], rng: np.random.Generator, side: int = SIDE,
         photo = photos[int(rng.integers(len(photos)))] if photos and rng.random() < photo_share else None
         if photo is not None and rng.random() < GREY:
             photo = np.repeat(photo.mean(-1, keepdims=True), 3, -1).astype(np.uint8)
+        if photo is not None and grey_pairs > 0 and rng.random() < grey_pairs:
+            photo = np.repeat(photo.mean(-1, keepdims=True), 3, -1).astype(np.uint8)
+            obj = clutter.recolour(obj, rng, kind="grey")
         extra = [props[int(i)] for i in rng.integers(len(props), size=rng.integers(MAX_PROPS + 1))] \
             if len(props) else []
         if paint is not None:
@@ -141,16 +146,18 @@ class Composites(torch.utils.data.IterableDataset):
     """An endless stream of batches of :func:`sample`, seeded per worker."""
 
     def __init__(self, files: list[Path], batch: int, seed: int, photos: list[np.ndarray] = (),
-                 props: list[np.ndarray] = (), recolour: float = 0.0, close: float = 0.0):
+                 props: list[np.ndarray] = (), recolour: float = 0.0, close: float = 0.0,
+                 grey_pairs: float = 0.0):
         self.files, self.batch, self.seed, self.photos, self.props = files, batch, seed, photos, props
-        self.recolour, self.close = recolour, close
+        self.recolour, self.close, self.grey_pairs = recolour, close, grey_pairs
 
     def __iter__(self):
         info = torch.utils.data.get_worker_info()
         rng = np.random.default_rng([self.seed, info.id if info else 0])
         while True:
             yield _stack([sample(self.files, rng, photos=self.photos, props=self.props,
-                                 recolour=self.recolour, close=self.close) for _ in range(self.batch)])
+                                 recolour=self.recolour, close=self.close, grey_pairs=self.grey_pairs)
+                          for _ in range(self.batch)])
 
 
 def _stack(pairs: list[tuple[np.ndarray, np.ndarray]]) -> tuple[torch.Tensor, torch.Tensor]:
@@ -188,14 +195,15 @@ def mask_iou(net: SegNet, rgb: torch.Tensor, cover: torch.Tensor, batch: int = 3
 
 
 def validation_sets(roots: list[Path], seed: int, samples: int = VAL_SAMPLES,
-                    backgrounds: Path | None = None,
-                    close: float = 0.0) -> dict[str, tuple[torch.Tensor, torch.Tensor]]:
+                    backgrounds: Path | None = None, close: float = 0.0,
+                    grey_pairs: float = 0.0) -> dict[str, tuple[torch.Tensor, torch.Tensor]]:
     """The fixed validation composites of a run of ``seed``: ``val_mask_iou`` (procedural scenes) and,
     with ``backgrounds``, ``val_photo_mask_iou`` (over its held-out photographs, with its held-out props)
     and ``val_recolour_mask_iou`` (the same, every object and prop recoloured with textures of the
     held-out photographs: objects that do not look procedural); with ``close`` > 0 too,
     ``val_close_mask_iou`` (over close-ups of the held-out photographs, with props; drawn after the
-    others, which stay as they were)."""
+    others, which stay as they were); with ``grey_pairs`` > 0, ``val_grey_mask_iou`` (grey objects over
+    grey held-out photographs, half of them close-ups, with props; drawn last)."""
     val_files, rng = view_files(roots, "val"), np.random.default_rng([seed, 99])
     vals = {"val_mask_iou": _stack([sample(val_files, rng) for _ in range(samples)])}
     if backgrounds is not None:
@@ -210,17 +218,22 @@ def validation_sets(roots: list[Path], seed: int, samples: int = VAL_SAMPLES,
             vals["val_close_mask_iou"] = _stack([
                 sample(val_files, rng, photos=held_out, photo_share=1.0, props=props_out, recolour=0.5,
                        close=1.0) for _ in range(samples)])
+        if grey_pairs > 0:
+            vals["val_grey_mask_iou"] = _stack([
+                sample(val_files, rng, photos=held_out, photo_share=1.0, props=props_out, close=0.5,
+                       grey_pairs=1.0) for _ in range(samples)])
     return vals
 
 
 def score(weights: Path, roots: list[Path], seed: int, samples: int = VAL_SAMPLES,
-          backgrounds: Path | None = None, flip: bool = False, close: float = 0.0) -> dict[str, float]:
+          backgrounds: Path | None = None, flip: bool = False, close: float = 0.0,
+          grey_pairs: float = 0.0) -> dict[str, float]:
     """The mean mask IoU of the segmenter ``weights`` (``flip``: with the mirror-image average) on the
     validation sets of a run of ``seed``: how a shipped segmenter compares with a new run on the new
     run's own validation."""
     net = load(weights).net
     return {k: round(float(mask_iou(net, *v, flip=flip).mean()), 4)
-            for k, v in validation_sets(roots, seed, samples, backgrounds, close).items()}
+            for k, v in validation_sets(roots, seed, samples, backgrounds, close, grey_pairs).items()}
 
 
 def _grow(old: int, new: int, rng: np.random.Generator) -> np.ndarray:
@@ -281,7 +294,7 @@ def train(roots: list[Path], out: Path, *, steps: int, batch: int = 16, lr: floa
           workers: int = 1, minutes: float | None = None, val_every: int = 250,
           val_samples: int = VAL_SAMPLES, init: Path | None = None,
           backgrounds: Path | None = None, recolour: float = 0.0,
-          widths: tuple[int, ...] | None = None, close: float = 0.0) -> dict:
+          widths: tuple[int, ...] | None = None, close: float = 0.0, grey_pairs: float = 0.0) -> dict:
     """Train a :class:`SegNet` (from the weights of ``init`` if given, widened to ``widths`` by
     :func:`widen` if given; else of ``widths``); save the best validation's weights
     to ``out``; returns its card (with ``init``'s card as ``started_from``)."""
@@ -289,13 +302,14 @@ def train(roots: list[Path], out: Path, *, steps: int, batch: int = 16, lr: floa
     train_files = view_files(roots, "train")
     photos = read_backgrounds(Path(backgrounds) / "train") if backgrounds is not None else []
     props = read_props(Path(backgrounds) / "props" / "train") if backgrounds is not None else []
-    vals = validation_sets(roots, seed, val_samples, backgrounds, close)
+    vals = validation_sets(roots, seed, val_samples, backgrounds, close, grey_pairs)
     net = load(init).net.train() if init is not None else SegNet(widths or WIDTHS)
     widened_from = None
     if init is not None and widths is not None and tuple(widths) != net.widths:
         widened_from, net = list(net.widths), widen(net, tuple(widths), seed)
     opt = torch.optim.AdamW(net.parameters(), lr=lr, weight_decay=1e-4)
-    loader = torch.utils.data.DataLoader(Composites(train_files, batch, seed, photos, props, recolour, close),
+    loader = torch.utils.data.DataLoader(Composites(train_files, batch, seed, photos, props, recolour, close,
+                                                    grey_pairs),
                                          batch_size=None,
                                          num_workers=workers, persistent_workers=workers > 0)
     best, curve, start = -1.0, [], time.time()
@@ -324,6 +338,7 @@ def train(roots: list[Path], out: Path, *, steps: int, batch: int = 16, lr: floa
                         "backgrounds": None if backgrounds is None else str(backgrounds),
                         "photo_share": PHOTO if photos else 0.0, "grey_share": GREY if photos else 0.0,
                         "props": len(props), "recolour_share": recolour, "close_share": close,
+                        "grey_pair_share": grey_pairs,
                         "widened_from": widened_from,
                         "started_from": _card(init)}
                 save(net, out, card)
@@ -354,17 +369,20 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--close", type=float, default=0.0,
                    help="the share of photographs cropped close (clutter.photo_crop); > 0 adds a validation "
                         "set of close-ups")
+    p.add_argument("--grey-pairs", type=float, default=0.0,
+                   help="the share of samples over a photograph where object and photograph are both made "
+                        "grey; > 0 adds a validation set of such pairs")
     p.add_argument("--score", type=Path, default=None,
                    help="train nothing: print these weights' IoU on the validation sets of --seed")
     p.add_argument("--flip", action="store_true", help="with --score: average with the mirror images")
     a = p.parse_args(argv)
     if a.score is not None:
         print(json.dumps(score(a.score, a.data, a.seed, backgrounds=a.backgrounds, flip=a.flip,
-                               close=a.close)))
+                               close=a.close, grey_pairs=a.grey_pairs)))
         return 0
     train(a.data, a.out, steps=a.steps, batch=a.batch, lr=a.lr, seed=a.seed, workers=a.workers,
           minutes=a.minutes, init=a.init, backgrounds=a.backgrounds, recolour=a.recolour,
-          widths=None if a.widths is None else tuple(a.widths), close=a.close)
+          widths=None if a.widths is None else tuple(a.widths), close=a.close, grey_pairs=a.grey_pairs)
     return 0
 
 
