@@ -37,11 +37,11 @@ def grey_sample(files: list[Path], rng: np.random.Generator, photos: list[np.nda
     from volt3d.data.procedural import clutter
     from volt3d.data.r2n2 import read_png_rgba
     from volt3d.segment import SIDE
+    from volt3d.segment_train import grey
 
     obj, *others = (read_png_rgba(files[int(i)]) for i in rng.choice(len(files), 3, replace=False))
     obj = clutter.recolour(obj, rng, kind="grey")
-    photo = photos[int(rng.integers(len(photos)))]
-    photo = np.repeat(photo.mean(-1, keepdims=True), 3, -1).astype(np.uint8)
+    photo = grey(photos[int(rng.integers(len(photos)))])
     extra = [props[int(i)] for i in rng.integers(len(props), size=rng.integers(4))]
     rgb, cover = clutter.compose(obj, rng, SIDE, others, background=photo, props=extra, close=0.5)
     return clutter.jpeg(np.ascontiguousarray(rgb), 90), cover

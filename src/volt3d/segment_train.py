@@ -102,6 +102,11 @@ def plain_scene(rgba: np.ndarray, rng: np.random.Generator, side: int) -> tuple[
     return (np.clip(canvas, 0, 1) * 255 + 0.5).astype(np.uint8), full
 
 
+def grey(photo: np.ndarray) -> np.ndarray:
+    """A photograph (uint8 (H, W, 3)) made grey: the mean of its channels in all three."""
+    return np.repeat(photo.mean(-1, keepdims=True), 3, -1).astype(np.uint8)
+
+
 def sample(files: list[Path], rng: np.random.Generator, side: int = SIDE,
            photos: list[np.ndarray] = (), photo_share: float = PHOTO,
            props: list[np.ndarray] = (), recolour: float = 0.0,
@@ -126,10 +131,9 @@ def sample(files: list[Path], rng: np.random.Generator, side: int = SIDE,
     else:
         photo = photos[int(rng.integers(len(photos)))] if photos and rng.random() < photo_share else None
         if photo is not None and rng.random() < GREY:
-            photo = np.repeat(photo.mean(-1, keepdims=True), 3, -1).astype(np.uint8)
+            photo = grey(photo)
         if photo is not None and grey_pairs > 0 and rng.random() < grey_pairs:
-            photo = np.repeat(photo.mean(-1, keepdims=True), 3, -1).astype(np.uint8)
-            obj = clutter.recolour(obj, rng, kind="grey")
+            photo, obj = grey(photo), clutter.recolour(obj, rng, kind="grey")
         extra = [props[int(i)] for i in rng.integers(len(props), size=rng.integers(MAX_PROPS + 1))] \
             if len(props) else []
         if paint is not None:
