@@ -8,6 +8,11 @@ the held-out photographs and props of ``backgrounds-2`` and in procedural scenes
     python experiments/segmenter_meshes.py --weights stage6=... stage7=runs/photos/segmenter-7.safetensors \\
         --backgrounds runs/photos/backgrounds-salient --out results/segmenter/meshes-salient.json
     python experiments/segmenter_meshes.py --weights ... --close --out results/segmenter/meshes-9.json
+    python experiments/segmenter_meshes.py --decide results/segmenter/decide-*.json --shipped stage8
+
+Each record keeps every composite's IoU (``samples``), so ``--decide RECORDS`` judges every other row of
+the records against ``--shipped`` by the paired rule of ``volt3d.compare`` (the sets of all the records
+together; Bonferroni's z for the number of candidates), without scoring anything.
 
 Each segmenter is run through the user's path (``volt3d.segment.Segmenter``: the mirror average, then the
 colour refinement at ``volt3d.segment.COLOUR`` or, for the ``, no colour`` rows, none; the cleaning) on
@@ -47,6 +52,29 @@ def grey_sample(files: list[Path], rng: np.random.Generator, photos: list[np.nda
     return clutter.jpeg(np.ascontiguousarray(rgb), 90), cover
 
 
+def decide(records: list[Path], shipped: str) -> dict:
+    """Every row but ``shipped`` judged against it over the sets of all ``records`` (a set's name is
+    prefixed by its record's backgrounds: give each record its own --seed, so that no set is counted
+    twice), Bonferroni's z for their number."""
+    from volt3d.compare import verdict, z_for
+
+    scores: dict[str, dict[str, list[float]]] = {}
+    for path in records:
+        rec = json.loads(path.read_text())
+        if "ious" not in rec:
+            raise ValueError(f"{path}: no per-composite IoUs ('ious'); score it again with this script")
+        tag = rec.get("backgrounds", "backgrounds-2")
+        for row, sets in rec["ious"].items():
+            for key, values in sets.items():
+                scores.setdefault(row, {})[f"{tag}: {key}"] = values
+    if shipped not in scores:
+        raise ValueError(f"--shipped {shipped!r} is not a row of {', '.join(map(str, records))}")
+    rivals = [r for r in scores if r != shipped and not r.endswith(", no colour")]
+    z = z_for(max(len(rivals), 1))
+    return {"shipped": shipped, "records": [str(r) for r in records], "z": z,
+            "verdicts": {r: verdict(scores[shipped], scores[r], z=z) for r in rivals}}
+
+
 def main(argv: list[str] | None = None) -> int:
     from volt3d.segment import COLOUR, Segmenter, load
     from volt3d.segment_train import read_backgrounds, read_props, sample, view_files
@@ -61,10 +89,18 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--grey", action="store_true",
                    help="also a set of grey objects (clutter.recolour grey) over grey held-out photographs, "
                         "drawn after the others")
+    p.add_argument("--colour-only", action="store_true",
+                   help="only the shipped path (the colour refinement on), not the ', no colour' rows")
+    p.add_argument("--decide", nargs="+", type=Path, metavar="RECORD",
+                   help="judge the rows of these records against --shipped (volt3d.compare) and print it")
+    p.add_argument("--shipped", default="stage8", metavar="NAME", help="the row --decide judges against")
     p.add_argument("--close", action="store_true",
                    help="also a set over close-ups of the held-out photographs (clutter.photo_crop), drawn "
                         "after the others, which stay the same")
     a = p.parse_args(argv)
+    if a.decide:
+        print(json.dumps(decide(a.decide, a.shipped), indent=1))
+        return 0
     files = view_files([a.meshes / "data-photo", a.meshes / "data-r2n2"], "test")
     photos, props = read_backgrounds(a.backgrounds / "val"), read_props(a.backgrounds / "props" / "val")
     rng = np.random.default_rng(a.seed)
@@ -79,11 +115,12 @@ def main(argv: list[str] | None = None) -> int:
         sets["grey objects over grey held-out photographs"] = [grey_sample(files, rng, photos, props)
                                                               for _ in range(a.samples)]
     record = {"machine": machine(), "load": load_avg(), "command": "python " + " ".join(sys.argv),
-              "test objects": len({f.parent.parent.name for f in files}), "samples": a.samples, "rows": {}}
+              "test objects": len({f.parent.parent.name for f in files}), "samples": a.samples,
+              "backgrounds": a.backgrounds.name, "rows": {}, "ious": {}}
     for spec in a.weights:
         name, path = spec.split("=", 1)
         net = load(path).net
-        for colour, label in ((COLOUR, name), (0.0, f"{name}, no colour")):
+        for colour, label in ((COLOUR, name),) + (() if a.colour_only else ((0.0, f"{name}, no colour"),)):
             seg, row = Segmenter(net, colour=colour), {}
             for key, pairs in sets.items():
                 ious = []
@@ -91,6 +128,7 @@ def main(argv: list[str] | None = None) -> int:
                     pred, truth = seg(rgb)[0] > 0.5, cover > 0.5
                     ious.append((pred & truth).sum() / max(int((pred | truth).sum()), 1))
                 row[key] = round(float(np.mean(ious)), 4)
+                record["ious"].setdefault(label, {})[key] = [round(float(v), 4) for v in ious]
             record["rows"][label] = row
             print(label, json.dumps(row), flush=True)
     a.out.parent.mkdir(parents=True, exist_ok=True)
