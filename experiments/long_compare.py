@@ -48,6 +48,8 @@ ARMS = {
     "evolt-seed1": ("evolt", 1),
     "volt-seed1": ("volt", 1),
     "vtt-pooled": ("vtt", 0, {"mixing": "pooled", "readout": "pooled"}),
+    # vtt-pooled with AttSets' (3D-R2N2's) residual 3-D decoder: one change from the arm above
+    "vtt-residual": ("vtt", 0, {"mixing": "pooled", "readout": "pooled", "upsample": "residual"}),
 }
 
 

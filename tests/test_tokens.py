@@ -17,7 +17,8 @@ def _views(B: int, M: int, seed: int = 1) -> torch.Tensor:
 @pytest.mark.parametrize("options", [{"mixing": "joint"}, {"upsample": "linear"}, {"tokens": 1},
                                      {"tokens": 2, "mixing": "joint", "upsample": "linear"},
                                      {"mixing": "pooled"}, {"readout": "pooled"},
-                                     {"mixing": "pooled", "readout": "pooled"}])
+                                     {"mixing": "pooled", "readout": "pooled"}, {"upsample": "residual"},
+                                     {"mixing": "pooled", "readout": "pooled", "upsample": "residual"}])
 def test_every_option_keeps_the_output_and_its_view_order_invariance(options):
     torch.manual_seed(0)
     model = create_model("vtt", "small", **options).eval()
@@ -66,6 +67,10 @@ def test_bad_options_are_refused_naming_the_option():
         create_model("vtt", "small", conv_widths=(32, 16))
     with pytest.raises(ValueError, match="tokens"):
         create_model("vtt", "small", tokens=0)
+    with pytest.raises(ValueError, match="residual_widths"):
+        create_model("vtt", "small", upsample="residual", residual_widths=(8, 4))
+    with pytest.raises(ValueError, match="64 queries"):
+        create_model("vtt", "small", upsample="residual", num_queries=8)
     with pytest.raises(ValueError, match="readout"):
         create_model("vtt", "small", readout="mean")
 
@@ -99,3 +104,24 @@ def test_a_pooled_readout_gives_the_decoder_one_token_per_cell_whatever_the_view
 def test_near_evolt_small_in_size():
     vtt, evolt = (sum(p.numel() for p in create_model(n, "small").parameters()) for n in ("vtt", "evolt"))
     assert 0.8 < vtt / evolt < 1.25, (vtt, evolt)
+
+
+def test_residual_head_starts_at_the_occupancy_prior_and_every_query_reaches_its_block():
+    """upsample=residual: 3D-R2N2's decoder on the 4³ grid of queries; at init every logit is near
+    logit(prior), and a change to one query moves the voxels of its 8³ block most (the [x, y, z] layout
+    of stitch()), its 3³ convolutions reaching a little past it."""
+    torch.manual_seed(0)
+    model = create_model("vtt", "small", upsample="residual").eval()
+    head = model.head
+    y = torch.randn(1, 64, model.cfg.d) * 0.1
+    with torch.no_grad():
+        out = head(y)
+        prior = torch.logit(torch.tensor(model.cfg.occupancy_prior))
+        assert out.shape == (1, 32, 32, 32) and (out - prior).abs().mean() < 0.5
+        i, j, k = 1, 2, 3
+        y2 = y.clone()
+        y2[0, (i * 4 + j) * 4 + k] += 1.0
+        delta = (head(y2) - out).abs()[0]
+    block = torch.zeros(32, 32, 32, dtype=torch.bool)
+    block[i * 8:(i + 1) * 8, j * 8:(j + 1) * 8, k * 8:(k + 1) * 8] = True
+    assert delta[block].mean() > 5 * delta[~block].mean()

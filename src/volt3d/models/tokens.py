@@ -20,7 +20,10 @@ Where it departs from EVolT (:mod:`volt3d.models.volt`), each a named option of 
   T tokens, each cell pooled over the views by :class:`ViewPool`, so that the decoder's cost does not
   grow with M.
 - ``upsample``: ``conv`` decodes the g³ query grid by transposed 3-D convolutions (stride 2, widths
-  ``conv_widths``) to 32³; ``linear`` is the paper's linear head and stitching (Sec. 3.3).
+  ``conv_widths``) to 32³; ``linear`` is the paper's linear head and stitching (Sec. 3.3); ``residual``
+  is the residual 3-D decoder of 3D-R2N2 and AttSets (:class:`~volt3d.models.baselines.r2n2.R2N2Decoder`:
+  three unpooling blocks of two 3³ convolutions with a shortcut, one more at 32³, widths
+  ``residual_widths``), on the g³ grid of decoded queries (g = 4).
 - pre-norm blocks (the ``norm_first`` departure of the VolT family, :class:`EncoderBlock`).
 
 No code depends on the view order: the place code is per cell, shared by all views, and there is no
@@ -38,14 +41,15 @@ import torch.nn as nn
 import torch.nn.functional as F
 
 from volt3d.config import apply_overrides
-from volt3d.models.backbones import check_views
+from volt3d.models.backbones import check_views, init_msra
+from volt3d.models.baselines.r2n2 import R2N2Decoder
 from volt3d.models.registry import register_model
 from volt3d.models.view_embedding import build_trunk
 from volt3d.models.view_encoder import FeedForward, MultiHeadAttention
 from volt3d.models.volume_decoder import VolumeDecoder, VolumeHead, grid_side
 
 MIXING = ("factorised", "joint", "pooled")
-UPSAMPLE = ("conv", "linear")
+UPSAMPLE = ("conv", "linear", "residual")
 READOUT = ("all", "pooled")
 
 
@@ -63,6 +67,7 @@ class TokenConfig:
     readout: str = "all"  # the decoder's memory: all (M·T tokens) | pooled (T, each cell pooled over views)
     upsample: str = "conv"  # query grid to 32³: conv (transposed 3-D convolutions) | linear (paper's head)
     conv_widths: tuple[int, ...] = (64, 32, 8)  # channels of the transposed convolutions, one per ×2 stage
+    residual_widths: tuple[int, int, int, int] = (32, 16, 8, 4)  # upsample=residual: AttSets-small's
     d: int = 128  # model width: tokens, volume queries and every block's output
     heads: int = 4  # H, d_k = d / H
     d_ff: int = 512  # hidden width of each block's feed-forward network
@@ -176,6 +181,32 @@ class ConvHead(nn.Module):
         return self.out(self.up(y.transpose(1, 2).reshape(B, d, self.g, self.g, self.g)))[:, 0]
 
 
+class ResidualHead(nn.Module):
+    """The g³ decoded queries (B, g³, d) as a (B, d, g, g, g) volume, [x, y, z] as in :func:`stitch`,
+    decoded by 3D-R2N2's residual decoder (g³ -> 8g³: g must be 4 for 32³), MSRA-initialised as the
+    baselines are, the class convolution scaled down and its bias set so that every logit starts at
+    logit(occupancy_prior)."""
+
+    def __init__(self, *, d: int, num_queries: int, widths: tuple[int, int, int, int],
+                 occupancy_prior: float = 0.05, grid: int = 32, slope: float = 0.01):
+        super().__init__()
+        self.g = grid_side(num_queries, grid)
+        if self.g * 8 != grid or len(widths) != 4:
+            raise ValueError(f"upsample=residual: needs 4³ = 64 queries (8 × 4 = {grid}) and four "
+                             f"residual_widths, found {num_queries} queries (g = {self.g}) and "
+                             f"residual_widths={tuple(widths)}")
+        self.decoder = R2N2Decoder(in_channels=d, channels=tuple(widths), slope=slope)
+        init_msra(self.decoder, slope=slope)
+        with torch.no_grad():
+            self.decoder.classes.weight.mul_(0.1)
+            prior = math.log(occupancy_prior / (1.0 - occupancy_prior))
+            self.decoder.classes.bias.copy_(torch.tensor([0.0, prior]))  # logit = l_occupied - l_empty
+
+    def forward(self, y: torch.Tensor) -> torch.Tensor:
+        B, N, d = y.shape
+        return self.decoder(y.transpose(1, 2).reshape(B, d, self.g, self.g, self.g)).float()
+
+
 class ViewTokenTransformer(nn.Module):
     """``model(images)`` -> logits (B, 32, 32, 32) indexed [x, y, z]; with ``return_attention=True``
     also ``{"encoder": [(B, H, M, M)] per block (factorised mixing), "decoder": [(B, H, N, M·T)]}``
@@ -198,6 +229,9 @@ class ViewTokenTransformer(nn.Module):
         if cfg.upsample == "conv":
             self.head: nn.Module = ConvHead(d=cfg.d, num_queries=cfg.num_queries, widths=cfg.conv_widths,
                                             occupancy_prior=cfg.occupancy_prior)
+        elif cfg.upsample == "residual":
+            self.head = ResidualHead(d=cfg.d, num_queries=cfg.num_queries, widths=cfg.residual_widths,
+                                     occupancy_prior=cfg.occupancy_prior)
         else:
             self.head = VolumeHead(d=cfg.d, num_queries=cfg.num_queries, occupancy_prior=cfg.occupancy_prior)
 
