@@ -80,7 +80,8 @@ def main(argv: list[str] | None = None) -> int:
     from volt3d.segment_train import read_backgrounds, read_props, sample, view_files
 
     p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
-    p.add_argument("--weights", nargs="+", required=True, metavar="NAME=FILE")
+    p.add_argument("--weights", nargs="+", metavar="NAME=FILE",
+                   help="the segmenters to score (not with --decide)")
     p.add_argument("--meshes", type=Path, default=RUNS / "sweethome")
     p.add_argument("--backgrounds", type=Path, default=RUNS / "photos" / "backgrounds-2")
     p.add_argument("--samples", type=int, default=256)
@@ -101,6 +102,8 @@ def main(argv: list[str] | None = None) -> int:
     if a.decide:
         print(json.dumps(decide(a.decide, a.shipped), indent=1))
         return 0
+    if not a.weights:
+        p.error("--weights NAME=FILE ... is required (or --decide RECORD ...)")
     files = view_files([a.meshes / "data-photo", a.meshes / "data-r2n2"], "test")
     photos, props = read_backgrounds(a.backgrounds / "val"), read_props(a.backgrounds / "props" / "val")
     rng = np.random.default_rng(a.seed)
