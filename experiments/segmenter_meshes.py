@@ -10,7 +10,7 @@ the held-out photographs and props of ``backgrounds-2`` and in procedural scenes
     python experiments/segmenter_meshes.py --weights ... --close --out results/segmenter/meshes-9.json
     python experiments/segmenter_meshes.py --decide results/segmenter/decide-*.json --shipped stage8
 
-Each record keeps every composite's IoU (``samples``), so ``--decide RECORDS`` judges every other row of
+Each record keeps every composite's IoU (``ious``), so ``--decide RECORDS`` judges every other row of
 the records against ``--shipped`` by the paired rule of ``volt3d.compare`` (the sets of all the records
 together; Bonferroni's z for the number of candidates), without scoring anything.
 

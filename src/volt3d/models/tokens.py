@@ -153,6 +153,11 @@ class TokenBlock(nn.Module):
         return x + self.drop(self.ffn(self.norm2(x))), scores
 
 
+def as_grid(y: torch.Tensor, g: int) -> torch.Tensor:
+    """Decoded queries (B, g³, d) as a (B, d, g, g, g) volume, [x, y, z] as in :func:`stitch`."""
+    return y.transpose(1, 2).reshape(y.shape[0], y.shape[2], g, g, g)
+
+
 class ConvHead(nn.Module):
     """The g³ decoded queries (B, g³, d) as a (B, d, g, g, g) volume, [x, y, z] as in :func:`stitch`,
     upsampled ×2 per stage by ConvTranspose3d(k=2, s=2)-BN-ReLU to 32³, then a 1×1×1 convolution to
@@ -177,8 +182,7 @@ class ConvHead(nn.Module):
         nn.init.constant_(self.out.bias, math.log(occupancy_prior / (1.0 - occupancy_prior)))
 
     def forward(self, y: torch.Tensor) -> torch.Tensor:
-        B, N, d = y.shape
-        return self.out(self.up(y.transpose(1, 2).reshape(B, d, self.g, self.g, self.g)))[:, 0]
+        return self.out(self.up(as_grid(y, self.g)))[:, 0]
 
 
 class ResidualHead(nn.Module):
@@ -203,8 +207,7 @@ class ResidualHead(nn.Module):
             self.decoder.classes.bias.copy_(torch.tensor([0.0, prior]))  # logit = l_occupied - l_empty
 
     def forward(self, y: torch.Tensor) -> torch.Tensor:
-        B, N, d = y.shape
-        return self.decoder(y.transpose(1, 2).reshape(B, d, self.g, self.g, self.g)).float()
+        return self.decoder(as_grid(y, self.g)).float()
 
 
 class ViewTokenTransformer(nn.Module):
