@@ -50,6 +50,10 @@ ARMS = {
     "vtt-pooled": ("vtt", 0, {"mixing": "pooled", "readout": "pooled"}),
     # vtt-pooled with AttSets' (3D-R2N2's) residual 3-D decoder: one change from the arm above
     "vtt-residual": ("vtt", 0, {"mixing": "pooled", "readout": "pooled", "upsample": "residual"}),
+    # vtt-residual with AttSets' input and encoder (64² views, the R2N2 residual 2-D encoder, its 2×2 map
+    # as four tokens per view): with both, VTT differs from AttSets only in its token mixing and queries
+    "vtt-r2n2": ("vtt", 0, {"mixing": "pooled", "readout": "pooled", "upsample": "residual",
+                            "backbone": "r2n2", "input_size": 64, "tokens": 2}),
 }
 
 

@@ -10,19 +10,22 @@ from volt3d.models import create_model
 from volt3d.models.tokens import ConvHead, ViewPool
 
 
-def _views(B: int, M: int, seed: int = 1) -> torch.Tensor:
-    return torch.randn(B, M, 3, 128, 128, generator=torch.Generator().manual_seed(seed))
+def _views(B: int, M: int, seed: int = 1, size: int = 128) -> torch.Tensor:
+    return torch.randn(B, M, 3, size, size, generator=torch.Generator().manual_seed(seed))
 
 
 @pytest.mark.parametrize("options", [{"mixing": "joint"}, {"upsample": "linear"}, {"tokens": 1},
                                      {"tokens": 2, "mixing": "joint", "upsample": "linear"},
                                      {"mixing": "pooled"}, {"readout": "pooled"},
                                      {"mixing": "pooled", "readout": "pooled"}, {"upsample": "residual"},
-                                     {"mixing": "pooled", "readout": "pooled", "upsample": "residual"}])
+                                     {"mixing": "pooled", "readout": "pooled", "upsample": "residual"},
+                                     {"backbone": "r2n2", "input_size": 64, "tokens": 2},
+                                     {"backbone": "r2n2", "input_size": 64, "tokens": 2, "mixing": "pooled",
+                                      "readout": "pooled", "upsample": "residual"}])
 def test_every_option_keeps_the_output_and_its_view_order_invariance(options):
     torch.manual_seed(0)
     model = create_model("vtt", "small", **options).eval()
-    x = _views(1, 5)
+    x = _views(1, 5, size=model.input_size)
     with torch.no_grad():
         out, shuffled = model(x), model(x[:, torch.tensor([2, 4, 0, 1, 3])])
     assert out.shape == (1, 32, 32, 32) and torch.isfinite(out).all()
@@ -73,6 +76,26 @@ def test_bad_options_are_refused_naming_the_option():
         create_model("vtt", "small", upsample="residual", num_queries=8)
     with pytest.raises(ValueError, match="readout"):
         create_model("vtt", "small", readout="mean")
+    with pytest.raises(ValueError, match="backbone_weights"):
+        create_model("vtt", "small", backbone="r2n2", backbone_weights="vgg16.pth")
+    with pytest.raises(ValueError, match="conv_channels"):
+        create_model("vtt", "small", backbone="r2n2", r2n2_channels=(8, 16))
+    with pytest.raises(ValueError, match="backbone"):
+        create_model("vtt", "small", backbone="resnet")
+
+
+def test_r2n2_backbone_is_attsets_small_encoder_without_its_fc():
+    """backbone=r2n2: the same blocks as AttSets-small's encoder (its trained weights would load), a 2×2
+    map at 64², one token per cell."""
+    vtt = create_model("vtt", "small", backbone="r2n2", input_size=64, tokens=2)
+    attsets = create_model("attsets", "small")
+    ours = {k: v.shape for k, v in vtt.trunk.state_dict().items()}
+    theirs = {k: v.shape for k, v in attsets.encoder.blocks.state_dict().items()}
+    assert ours == theirs
+    vtt.trunk.load_state_dict(attsets.encoder.blocks.state_dict())
+    with torch.no_grad():
+        assert vtt.trunk(torch.zeros(3, 3, 64, 64)).shape == (3, 64, 2, 2)
+        assert vtt.tokens(_views(2, 3, size=64)).shape == (2, 3, 4, vtt.cfg.d)
 
 
 def test_view_pool_weighs_each_feature_over_the_views_and_gives_one_view_back():

@@ -24,6 +24,10 @@ Where it departs from EVolT (:mod:`volt3d.models.volt`), each a named option of 
   is the residual 3-D decoder of 3D-R2N2 and AttSets (:class:`~volt3d.models.baselines.r2n2.R2N2Decoder`:
   three unpooling blocks of two 3³ convolutions with a shortcut, one more at 32³, widths
   ``residual_widths``), on the g³ grid of decoded queries (g = 4).
+- ``backbone``: the view-shared CNN. ``small_cnn`` (evolt-small's) or VGG16 as EVolT's; ``r2n2`` is the
+  residual 2-D encoder of 3D-R2N2 and AttSets without its FC (:func:`~volt3d.models.baselines.r2n2.
+  encoder_blocks`, widths ``r2n2_channels``, MSRA-initialised as there): AttSets-small's encoder, whose
+  2×2 map at 64² input gives ``tokens=2`` cells per view.
 - pre-norm blocks (the ``norm_first`` departure of the VolT family, :class:`EncoderBlock`).
 
 No code depends on the view order: the place code is per cell, shared by all views, and there is no
@@ -42,7 +46,7 @@ import torch.nn.functional as F
 
 from volt3d.config import apply_overrides
 from volt3d.models.backbones import check_views, init_msra
-from volt3d.models.baselines.r2n2 import R2N2Decoder
+from volt3d.models.baselines.r2n2 import R2N2Decoder, encoder_blocks
 from volt3d.models.registry import register_model
 from volt3d.models.view_embedding import build_trunk
 from volt3d.models.view_encoder import FeedForward, MultiHeadAttention
@@ -58,10 +62,11 @@ class TokenConfig:
     """VTT configuration; defaults are the small preset (the trunk of evolt-small, 16 tokens per view)."""
 
     input_size: int = 128  # S: images are S×S
-    backbone: str = "small_cnn"  # the view-shared CNN: small_cnn | vgg16 | vgg16_bn
+    backbone: str = "small_cnn"  # the view-shared CNN: small_cnn | vgg16 | vgg16_bn | r2n2
     backbone_weights: str | None = None  # local torchvision state-dict file for the VGG trunk
     small_channels: tuple[int, ...] = (64, 128, 256)  # widths of the small CNN's stages
     small_stem: int = 4  # stride of the small CNN's first stage (> 2: a patchify stem)
+    r2n2_channels: tuple[int, ...] = (8, 16, 32, 64, 64, 64)  # backbone=r2n2: AttSets-small's six widths
     tokens: int = 4  # t: each view's CNN map average-pooled to t×t cells, T = t² tokens per view
     mixing: str = "factorised"  # encoder attention: factorised (within a view, then across) | joint | pooled
     readout: str = "all"  # the decoder's memory: all (M·T tokens) | pooled (T, each cell pooled over views)
@@ -218,10 +223,16 @@ class ViewTokenTransformer(nn.Module):
     def __init__(self, cfg: TokenConfig, name: str = "vtt"):
         super().__init__()
         self.cfg, self.name, self.input_size = cfg, name, cfg.input_size
-        self.trunk = build_trunk(cfg.backbone, small_channels=cfg.small_channels, small_stem=cfg.small_stem,
-                                 weights=cfg.backbone_weights)
+        if cfg.backbone == "r2n2":
+            self.trunk = encoder_blocks(cfg.r2n2_channels, slope=0.01)
+            init_msra(self.trunk, slope=0.01)
+            trunk_channels = cfg.r2n2_channels[-1]
+        else:
+            self.trunk = build_trunk(cfg.backbone, small_channels=cfg.small_channels,
+                                     small_stem=cfg.small_stem, weights=cfg.backbone_weights)
+            trunk_channels = self.trunk.out_channels
         T = cfg.tokens ** 2
-        self.proj = nn.Linear(self.trunk.out_channels, cfg.d)
+        self.proj = nn.Linear(trunk_channels, cfg.d)
         self.place = nn.Parameter(torch.randn(T, cfg.d) * 0.02)
         self.blocks = nn.ModuleList(TokenBlock(d=cfg.d, heads=cfg.heads, d_ff=cfg.d_ff, mixing=cfg.mixing,
                                                dropout=cfg.dropout) for _ in range(cfg.enc_layers))
@@ -269,6 +280,8 @@ def vtt_config(preset: str, overrides: dict) -> TokenConfig:
         raise ValueError(f"vtt: readout must be one of {', '.join(READOUT)}, found {cfg.readout!r}")
     if cfg.upsample not in UPSAMPLE:
         raise ValueError(f"vtt: upsample must be one of {', '.join(UPSAMPLE)}, found {cfg.upsample!r}")
+    if cfg.backbone == "r2n2" and cfg.backbone_weights is not None:
+        raise ValueError("vtt: backbone 'r2n2' has no pretrained weights; backbone_weights must be None")
     if cfg.tokens < 1:
         raise ValueError(f"vtt: tokens (cells per side of a view) must be >= 1, found {cfg.tokens}")
     return cfg

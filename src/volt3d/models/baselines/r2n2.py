@@ -63,6 +63,25 @@ class EncoderBlock(nn.Module):
         return self.pool(y)
 
 
+def encoder_blocks(channels: tuple[int, ...], *, slope: float,
+                   shortcuts: tuple[str, ...] = ENCODER_SHORTCUTS) -> nn.Sequential:
+    """The residual 2D encoder's six blocks, (N, 3, S, S) -> (N, channels[-1], s, s) with s = S halved
+    (plus one) six times: 64 -> 2, 127 -> 3. Also the trunk of ``vtt``'s ``backbone="r2n2"``."""
+    if len(channels) != len(shortcuts):
+        raise ValueError(f"R2N2 encoder: expected {len(shortcuts)} conv_channels, found {len(channels)}")
+    return nn.Sequential(*(EncoderBlock(c_in=c_in, c_out=c, first_kernel=7 if i == 0 else 3, shortcut=sc,
+                                        slope=slope)
+                           for i, (c_in, c, sc) in enumerate(zip((3, *channels[:-1]), channels, shortcuts,
+                                                                  strict=True))))
+
+
+def encoder_side(input_size: int, blocks: int = len(ENCODER_SHORTCUTS)) -> int:
+    """Side of the encoder's last map: each block's pooling (padding 1) maps s to s // 2 + 1."""
+    for _ in range(blocks):
+        input_size = input_size // 2 + 1
+    return input_size
+
+
 class R2N2Encoder(nn.Module):
     """Residual 2D encoder: six blocks, then FC + LeakyReLU. (N, 3, S, S) -> (N, fc_features).
 
@@ -72,15 +91,9 @@ class R2N2Encoder(nn.Module):
     def __init__(self, *, input_size: int, channels: tuple[int, ...], fc_features: int, slope: float,
                  shortcuts: tuple[str, ...] = ENCODER_SHORTCUTS):
         super().__init__()
-        if len(channels) != len(shortcuts):
-            raise ValueError(f"R2N2Encoder: expected {len(shortcuts)} conv_channels, found {len(channels)}")
-        blocks, c_in, side = [], 3, input_size
-        for i, (c, sc) in enumerate(zip(channels, shortcuts, strict=True)):
-            blocks.append(EncoderBlock(c_in=c_in, c_out=c, first_kernel=7 if i == 0 else 3, shortcut=sc,
-                                       slope=slope))
-            c_in, side = c, side // 2 + 1
-        self.blocks = nn.Sequential(*blocks)
-        self.fc = nn.Linear(c_in * side * side, fc_features)
+        self.blocks = encoder_blocks(channels, slope=slope, shortcuts=shortcuts)
+        side = encoder_side(input_size, len(shortcuts))
+        self.fc = nn.Linear(channels[-1] * side * side, fc_features)
         self.act = nn.LeakyReLU(slope)
         self.out_features = fc_features
 
