@@ -4,6 +4,7 @@
     python experiments/photos.py segmenter    # trains src/volt3d/pretrained/segmenter.safetensors
     python experiments/photos.py train        # evolt-small retrained on both cameras (resumable)
     python experiments/photos.py report       # results/photos/photos.json and the tables of docs/photos.md
+    python experiments/photos.py card         # its photo figures into the packaged model cards
 
 ``data`` writes, with generator v2, the first ``--train-per-category`` training objects, 10 val and
 ``--test-per-category`` test objects of each category of the large set (``--per-category 2858 --seed 0``:
@@ -161,6 +162,10 @@ def cmd_report(args) -> int:
 
     _RECORD[0] = args.record
     record = _record()
+    made_with = record.setdefault("segmenter", _segmenter())
+    if made_with["sha256"] != _segmenter()["sha256"]:
+        raise SystemExit(f"{args.record}: made with the segmenter of sha256 {made_with['sha256'][:12]}…, "
+                         f"not the shipped one: resume it with that segmenter or start a new --record")
     record.update(machine=machine(), command="python " + " ".join(sys.argv))
     retrained = str(args.run) not in ("", ".")
     models = {"shipped evolt-small": "evolt-small",
@@ -339,6 +344,45 @@ def ship_photo_model(best: Path, *, data_command: str, split_root: Path, out_dir
     (PRETRAINED_DIR / f"{SHIPPED_NAME}.json").write_text(json.dumps(meta, indent=1) + "\n")
 
 
+def _segmenter() -> dict:
+    """The shipped segmenter: its file's sha256 and the rule that shipped it (its card's ``shipped_by``)."""
+    import hashlib
+
+    from volt3d.segment import SHIPPED
+
+    card = json.loads(SHIPPED.with_suffix(".json").read_text())
+    return {"sha256": hashlib.sha256(SHIPPED.read_bytes()).hexdigest(), "shipped_by": card.get("shipped_by")}
+
+
+def cmd_card(args) -> int:
+    """Write a report's photo figures into the packaged model cards (``pretrained["photos"]``) of the models
+    it scored, with the record's name, date and segmenter; refused unless that segmenter is the shipped one,
+    so that a card never states another segmenter's figures."""
+    from volt3d.checkpoint import PRETRAINED_DIR
+
+    record = json.loads(args.record.read_text())
+    made_with = record.get("segmenter", {}).get("sha256")
+    if made_with != _segmenter()["sha256"]:
+        raise SystemExit(f"{args.record}: its segmenter ({made_with or 'not recorded'}) is not the shipped "
+                         f"one ({_segmenter()['sha256']}); rerun `report` with a new --record first")
+    written = []
+    for res in record.get("models", {}).values():
+        card_path = PRETRAINED_DIR / f"{res['checkpoint']}.json"
+        if not card_path.is_file() or not all(j in res for j in PHOTO_JOBS):
+            continue
+        card = json.loads(card_path.read_text())
+        card["pretrained"]["photos"] = {
+            "record": os.path.relpath(args.record, ROOT), "date": record.get("machine", {}).get("date"),
+            "segmenter": record["segmenter"], **{j: res[j]["summary"] for j in PHOTO_JOBS},
+            "priors": {j: record["priors"][j] for j in ("real objects", "procedural photo split")}}
+        card_path.write_text(json.dumps(card, indent=1) + "\n")
+        written.append(card_path.name)
+    if not written:
+        raise SystemExit(f"{args.record}: no packaged model with both photo figures in it")
+    _log(f"photo figures of {args.record} written into {', '.join(written)}")
+    return 0
+
+
 def cmd_ship(args) -> int:
     """Copy the retrained model's best checkpoint into the package as ``evolt-small-photo``
     (:func:`ship_photo_model`), and the segmenter as ``segmenter``."""
@@ -418,6 +462,10 @@ def main(argv: list[str] | None = None) -> int:
     mk.add_argument("--seed", type=int, default=123)
     mk.add_argument("--record", type=Path, default=RECORD, help="the record to write the figures into")
     mk.set_defaults(func=cmd_masks)
+    c = sub.add_parser("card")
+    c.add_argument("--record", type=Path, default=RECORD,
+                   help="a report's record, made with the shipped segmenter")
+    c.set_defaults(func=cmd_card)
     sh = sub.add_parser("ship")
     sh.add_argument("--run", type=Path, default=RUNS / "evolt-small-photo")
     sh.add_argument("--segmenter", type=Path, default=None, help="also ship these segmenter weights")
