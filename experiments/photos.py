@@ -162,8 +162,9 @@ def cmd_report(args) -> int:
 
     _RECORD[0] = args.record
     record = _record()
-    made_with = record.setdefault("segmenter", _segmenter())
-    if made_with["sha256"] != _segmenter()["sha256"]:
+    shipped = _segmenter()
+    made_with = record.setdefault("segmenter", shipped)
+    if made_with["sha256"] != shipped["sha256"]:
         raise SystemExit(f"{args.record}: made with the segmenter of sha256 {made_with['sha256'][:12]}…, "
                          f"not the shipped one: resume it with that segmenter or start a new --record")
     record.update(machine=machine(), command="python " + " ".join(sys.argv))
@@ -360,11 +361,11 @@ def cmd_card(args) -> int:
     so that a card never states another segmenter's figures."""
     from volt3d.checkpoint import PRETRAINED_DIR
 
-    record = json.loads(args.record.read_text())
+    record, shipped = json.loads(args.record.read_text()), _segmenter()["sha256"]
     made_with = record.get("segmenter", {}).get("sha256")
-    if made_with != _segmenter()["sha256"]:
+    if made_with != shipped:
         raise SystemExit(f"{args.record}: its segmenter ({made_with or 'not recorded'}) is not the shipped "
-                         f"one ({_segmenter()['sha256']}); rerun `report` with a new --record first")
+                         f"one ({shipped}); rerun `report` with a new --record first")
     written = []
     for res in record.get("models", {}).values():
         card_path = PRETRAINED_DIR / f"{res['checkpoint']}.json"

@@ -78,7 +78,7 @@ def test_bad_options_are_refused_naming_the_option():
         create_model("vtt", "small", readout="mean")
     with pytest.raises(ValueError, match="backbone_weights"):
         create_model("vtt", "small", backbone="r2n2", backbone_weights="vgg16.pth")
-    with pytest.raises(ValueError, match="conv_channels"):
+    with pytest.raises(ValueError, match="r2n2_channels"):
         create_model("vtt", "small", backbone="r2n2", r2n2_channels=(8, 16))
     with pytest.raises(ValueError, match="backbone"):
         create_model("vtt", "small", backbone="resnet")

@@ -282,6 +282,9 @@ def vtt_config(preset: str, overrides: dict) -> TokenConfig:
         raise ValueError(f"vtt: upsample must be one of {', '.join(UPSAMPLE)}, found {cfg.upsample!r}")
     if cfg.backbone == "r2n2" and cfg.backbone_weights is not None:
         raise ValueError("vtt: backbone 'r2n2' has no pretrained weights; backbone_weights must be None")
+    if cfg.backbone == "r2n2" and len(cfg.r2n2_channels) != 6:
+        raise ValueError(f"vtt: r2n2_channels needs six widths (one per block of the R2N2 encoder), "
+                         f"found {tuple(cfg.r2n2_channels)}")
     if cfg.tokens < 1:
         raise ValueError(f"vtt: tokens (cells per side of a view) must be >= 1, found {cfg.tokens}")
     return cfg
