@@ -1,4 +1,5 @@
-"""Issue 27, item 4: a VTT for the default model, started from evolt-small, trained on the best data here.
+"""Issue 27, item 4: a VTT for the default model, trained on the best data here. Two candidates
+(``--name``, ``CANDIDATES``): ``vtt-small``, below, and ``vtt-r2n2-small``, at the end of this text.
 
     python experiments/fine_tune_v2.py data     # the v2 set: 13,000 train / 390 val / 1,300 test objects
     python experiments/photos.py data           # photo-camera views of 2,600 of those training objects
@@ -21,6 +22,19 @@ checkpoint and its threshold. The real objects of ``../shared/data`` are scored 
 F-Score not lower). The first run (2026-12-22, 11,768 steps under a 91-minute budget) did not: it trails
 evolt-small by 0.025-0.047 IoU on every set and view count (docs/view-tokens.md,
 ``results/ship-vtt/ship_vtt.json``), and was not shipped.
+
+``vtt-r2n2-small`` is the long comparison's ``vtt-r2n2`` arm (VTT on AttSets' 64² input and 3D-R2N2's
+residual 2-D encoder, four tokens per view, pooled mixing and readout, AttSets' residual 3-D decoder;
+docs/long-compare.md), whose 15,000 steps from scratch on the v2 training objects gave it the lead at 1-4
+views there. Started from that run's checkpoint (every tensor), it trains on under the same recipe with a new
+warm-up and cosine decay on both cameras of all 13,000 training objects (``runs/photos/data-all``, made by
+``python experiments/photo_all.py data``: the v2 views and, as ``p-<id>``, their photo-camera views),
+validated on both cameras' val objects:
+
+    python experiments/long_compare.py train --arms vtt-r2n2
+    python experiments/photo_all.py data
+    python experiments/ship_vtt.py train --name vtt-r2n2-small
+    python experiments/ship_vtt.py report --name vtt-r2n2-small
 """
 
 from __future__ import annotations
@@ -31,6 +45,8 @@ from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 from common import BASE, ROOT, load_avg, load_record, machine, md_table, save_record  # noqa: E402
+from long_compare import RUNS as LONG_RUNS  # noqa: E402
+from long_compare import arm_spec  # noqa: E402
 from photos import link_roots  # noqa: E402
 
 V2 = ROOT / "data" / "procedural-13-v2"
@@ -39,10 +55,25 @@ RUNS = ROOT / "runs" / "ship-vtt"
 REAL = ROOT.parent / "shared" / "data" / "shapenet-r2n2-real"  # scored only: never trained on or chosen with
 FRESH = RUNS / "fresh"  # objects of another seed: `volt3d data generate --out runs/ship-vtt/fresh ...`
 FRESH_ARGS = {"per_category": 100, "seed": 20261222}
-RECORD = ROOT / "results" / "ship-vtt" / "ship_vtt.json"
+RESULTS = ROOT / "results" / "ship-vtt"
 VIEWS = (1, 2, 3, 4, 8, 24)
-NAME = "vtt-small"
-MODEL = {"model": "vtt", "preset": "small", "model_overrides": {"upsample": "linear"}}
+# name -> the model, where it starts, the data it trains on, its steps and record
+CANDIDATES = {
+    "vtt-small": {
+        "model": {"model": "vtt", "preset": "small", "model_overrides": {"upsample": "linear"}},
+        "init_from": "evolt-small", "init_partial": True, "data": RUNS / "data", "steps": 12_000,
+        "record": RESULTS / "ship_vtt.json",
+        "data_command": "python experiments/fine_tune_v2.py data; python experiments/photos.py data; "
+                        "python experiments/ship_vtt.py data",
+        "photo_cameras": {"command": "python experiments/photos.py data", "objects": "p-<id>"}},
+    "vtt-r2n2-small": {
+        "model": {"model": "vtt", "preset": "small", "model_overrides": arm_spec("vtt-r2n2")[2]},
+        "init_from": LONG_RUNS / "vtt-r2n2" / "checkpoints" / "best", "init_partial": False,
+        "data": ROOT / "runs" / "photos" / "data-all", "steps": 24_000,
+        "record": RESULTS / "vtt-r2n2-small.json",
+        "data_command": "python experiments/fine_tune_v2.py data; python experiments/photo_all.py data",
+        "photo_cameras": {"command": "python experiments/photo_all.py data", "objects": "p-<id>"}},
+}
 
 
 def cmd_data(args) -> int:
@@ -58,10 +89,16 @@ def cmd_train(args) -> int:
     from volt3d.engine import train
     from volt3d.recipe import load_train_config
 
+    c = CANDIDATES[args.name]
+    if not (c["data"] / "ShapeNet.json").is_file():
+        raise SystemExit(f"{c['data']}: no ShapeNet.json; make it: {c['data_command']}")
+    if not Path(c["init_from"]).exists() and c["init_from"] != "evolt-small":
+        raise SystemExit(f"{c['init_from']}: no checkpoint to start from; see this script's docstring")
     cfg = load_train_config(None, None, {
-        **BASE, **MODEL, "data_root": str(RUNS / "data"), "out_dir": str(args.run),
-        "init_from": "evolt-small", "init_partial": True, "lr": args.lr, "warmup_steps": args.warmup,
-        "max_steps": args.steps, "time_budget_minutes": args.minutes, "epochs": 10_000, "val_every": 10_000,
+        **BASE, **c["model"], "data_root": str(c["data"]), "out_dir": str(args.run),
+        "init_from": str(c["init_from"]), "init_partial": c["init_partial"], "lr": args.lr,
+        "warmup_steps": args.warmup, "max_steps": args.steps or c["steps"],
+        "time_budget_minutes": args.minutes, "epochs": 10_000, "val_every": 10_000,
         "val_every_steps": args.val_every, "val_views": 8, "ckpt_every_steps": 500})
     print(f"training into {args.run} (load {load_avg()})", flush=True)
     train(cfg, resume=True, command="python " + " ".join(sys.argv))
@@ -94,51 +131,52 @@ def cmd_report(args) -> int:
     if not (FRESH / "ShapeNet.json").is_file():
         raise SystemExit(f"{FRESH}: no objects; make them with `volt3d data generate --out {FRESH} "
                          f"--per-category {FRESH_ARGS['per_category']} --seed {FRESH_ARGS['seed']}`")
-    record = load_record(args.record)
+    c, name = CANDIDATES[args.name], args.name
+    record = load_record(c["record"])
     record.update(machine=machine(), fresh=FRESH_ARGS, views=list(VIEWS), run=_run_summary(args.run))
-    save_record(args.record, record)
-    models = {NAME: args.run / "checkpoints" / "best", "evolt-small": "evolt-small"}
-    for name, ckpt in models.items():
-        if args.only and name != args.only:
+    save_record(c["record"], record)
+    models = {name: args.run / "checkpoints" / "best", "evolt-small": "evolt-small"}
+    for model, ckpt in models.items():
+        if args.only and model != args.only:
             continue
-        res = record.setdefault("models", {}).setdefault(name, {})
-        out = RUNS / "eval" / name
+        res = record.setdefault("models", {}).setdefault(model, {})
+        out = RUNS / "eval" / model
         if "v2 test" not in res:
-            print(f"{name}: v2 test (load {load_avg()})", flush=True)
+            print(f"{model}: v2 test (load {load_avg()})", flush=True)
             r = evaluate(ckpt, V2, views=VIEWS, out=out / "v2", progress=False,
                          fscore_max_objects=args.fscore_objects)
             res.update(threshold=r["threshold"], **{"v2 test": _scores(r)})
-            save_record(args.record, record)
+            save_record(c["record"], record)
         for job, root in (("fresh objects", FRESH), ("real objects", REAL)):
             if job not in res:
-                print(f"{name}: {job} (load {load_avg()})", flush=True)
+                print(f"{model}: {job} (load {load_avg()})", flush=True)
                 r = evaluate(ckpt, root, views=VIEWS, out=out / job.split()[0], thresholds=[res["threshold"]],
                              progress=False, fscore_max_objects=args.fscore_objects)
                 res[job] = _scores(r)
-                save_record(args.record, record)
+                save_record(c["record"], record)
     if args.only:
         return 0
     if "priors" not in record:
         # the means of the candidate's training objects, the threshold from its val objects, scored on the
         # test objects the models were scored on
         record["priors"] = {job: {p: round(v[p]["iou"], 4) for p in ("category", "global")} for job, v in (
-            (job, prior_baselines(RUNS / "data", eval_root=root)) for job, root in
+            (job, prior_baselines(c["data"], eval_root=root)) for job, root in
             (("v2 test", V2), ("fresh objects", FRESH), ("real objects", REAL)))}
-        save_record(args.record, record)
-    print("\n".join(tables(record)))
+        save_record(c["record"], record)
+    print("\n".join(tables(record, name)))
     return 0
 
 
-def tables(record: dict) -> list[str]:
+def tables(record: dict, name: str) -> list[str]:
     """One table per set: IoU / F-Score@1 % per view count for each model, the gain, the priors."""
     lines = []
-    a, b = (record["models"][n] for n in (NAME, "evolt-small"))
+    a, b = (record["models"][n] for n in (name, "evolt-small"))
     for job in ("v2 test", "fresh objects", "real objects"):
         pri = record["priors"][job]
         rows = [[n, *(f"{m[job][str(v)]['iou']:.3f} / {m[job][str(v)]['fscore']:.3f}" for v in VIEWS)]
-                for n, m in ((NAME, a), ("evolt-small", b))]
+                for n, m in ((name, a), ("evolt-small", b))]
         gain = [{k: a[job][str(v)][k] - b[job][str(v)][k] for k in ("iou", "fscore")} for v in VIEWS]
-        rows.append([f"{NAME} − evolt-small", *(f"{g['iou']:+.3f} / {g['fscore']:+.3f}" for g in gain)])
+        rows.append([f"{name} − evolt-small", *(f"{g['iou']:+.3f} / {g['fscore']:+.3f}" for g in gain)])
         rows.append(["priors: category / global", *([""] * (len(VIEWS) - 1)),
                      f"{pri['category']:.3f} / {pri['global']:.3f}"])
         n = a[job]["24"]["n"]
@@ -156,32 +194,35 @@ def cmd_ship(args) -> int:
     from volt3d.checkpoint import PRETRAINED_DIR, init_weights, load_meta
     from volt3d.models import create_model
 
+    c, name = CANDIDATES[args.name], args.name
+    model = c["model"]
     best = args.run / "checkpoints" / "best"
     meta = json.loads((best / "meta.json").read_text())
-    record = load_record(args.record)
+    record = load_record(c["record"])
     v2 = load_meta("evolt-small")["pretrained"]["data"]
-    split = json.loads((RUNS / "data" / "ShapeNet.json").read_text())
-    meta["config"].update(data_root="DATA", out_dir=f"runs/ship-vtt/{NAME}")
-    fresh_model = create_model(MODEL["model"], MODEL["preset"], **MODEL["model_overrides"])
-    start = init_weights(fresh_model, "evolt-small", partial=True)  # what the run's start copied
+    split = json.loads((c["data"] / "ShapeNet.json").read_text())
+    meta["config"].update(data_root="DATA", out_dir=f"runs/ship-vtt/{name}")
+    fresh_model = create_model(model["model"], model["preset"], **model["model_overrides"])
+    start = init_weights(fresh_model, str(c["init_from"]), partial=c["init_partial"])  # what the start copied
+    origin = Path(c["init_from"])
     meta["pretrained"] = {
-        "name": NAME,
-        "data": {**v2, "command": "python experiments/fine_tune_v2.py data; python experiments/photos.py "
-                 "data; python experiments/ship_vtt.py data", "cameras": ["r2n2", "photo"],
-                 "photo_cameras": {"command": "python experiments/photos.py data", "objects": "p-<id>"},
+        "name": name,
+        "data": {**v2, "command": c["data_command"], "cameras": ["r2n2", "photo"],
+                 "photo_cameras": c["photo_cameras"],
                  "split": {k: sum(len(e[k]) for e in split) for k in ("train", "val", "test")}},
-        "started_from": {"name": "evolt-small", "init_partial": True, "tensors_copied": start["init_copied"],
+        "started_from": {"name": origin.relative_to(ROOT).as_posix() if origin.is_absolute() else str(origin),
+                         "init_partial": c["init_partial"], "tensors_copied": start["init_copied"],
                          "tensors_fresh": start["init_fresh"]},
-        "recipe": {"model": "vtt", "overrides": MODEL["model_overrides"], "lr": meta["config"]["lr"],
+        "recipe": {"model": model["model"], "overrides": model["model_overrides"], "lr": meta["config"]["lr"],
                    "warmup_steps": meta["config"]["warmup_steps"], "max_steps": meta["config"]["max_steps"]},
         "step": meta["step"],
-        "evaluations": record.get("models", {}).get(NAME, {}),
+        "evaluations": record.get("models", {}).get(name, {}),
         "priors": record.get("priors", {}),
-        "card": "docs/pretrained-vtt.md",
+        "card": f"docs/pretrained-{name.removesuffix('-small')}.md",
     }
-    shutil.copyfile(best / "model.safetensors", PRETRAINED_DIR / f"{NAME}.safetensors")
-    (PRETRAINED_DIR / f"{NAME}.json").write_text(json.dumps(meta, indent=1) + "\n")
-    print(f"shipped {best} as {NAME}", flush=True)
+    shutil.copyfile(best / "model.safetensors", PRETRAINED_DIR / f"{name}.safetensors")
+    (PRETRAINED_DIR / f"{name}.json").write_text(json.dumps(meta, indent=1) + "\n")
+    print(f"shipped {best} as {name}", flush=True)
     return 0
 
 
@@ -190,21 +231,21 @@ def main(argv: list[str] | None = None) -> int:
     sub = p.add_subparsers(dest="cmd", required=True)
     sub.add_parser("data")
     t = sub.add_parser("train")
-    t.add_argument("--run", type=Path, default=RUNS / NAME)
-    t.add_argument("--steps", type=int, default=12_000)
+    t.add_argument("--steps", type=int, default=None, help="default: the candidate's (CANDIDATES)")
     t.add_argument("--minutes", type=float, default=None, help="stop cleanly after this many minutes")
     t.add_argument("--lr", type=float, default=3e-4)
     t.add_argument("--warmup", type=int, default=300)
     t.add_argument("--val-every", type=int, default=1000)
     r = sub.add_parser("report")
-    r.add_argument("--run", type=Path, default=RUNS / NAME)
-    r.add_argument("--record", type=Path, default=RECORD)
     r.add_argument("--fscore-objects", type=int, default=390, help="F-Score on the first N test objects")
-    r.add_argument("--only", choices=(NAME, "evolt-small"), help="score this model only; no tables")
+    r.add_argument("--only", help="score this model only (the candidate or evolt-small); no tables")
     sh = sub.add_parser("ship")
-    sh.add_argument("--run", type=Path, default=RUNS / NAME)
-    sh.add_argument("--record", type=Path, default=RECORD)
+    for q in (t, r, sh):
+        q.add_argument("--name", choices=list(CANDIDATES), default="vtt-small")
+        q.add_argument("--run", type=Path, default=None, help="default: runs/ship-vtt/NAME")
     args = p.parse_args(argv)
+    if args.cmd != "data" and args.run is None:
+        args.run = RUNS / args.name
     return {"data": cmd_data, "train": cmd_train, "report": cmd_report, "ship": cmd_ship}[args.cmd](args)
 
 
