@@ -249,9 +249,11 @@ def _erase_a_band(driver) -> None:
     driver.execute_script("arguments[0].scrollIntoView({block: 'center'})", editor)
     editor.find_element(By.CSS_SELECTOR, "button[aria-label='Erase']").click()
     canvas = editor.find_elements(By.CSS_SELECTOR, "canvas")[-1]  # the top one takes the pointer
-    step = canvas.size["height"] // 10  # the image fills the canvas's height, less a margin
-    stroke = ActionChains(driver).move_to_element_with_offset(canvas, -3 * step, 0).click_and_hold()
-    for _ in range(6):
+    step = canvas.size["height"] // 40  # the image fills the canvas's height, less a margin
+    # many short moves: a loaded browser may drop some pointer events, and fewer, longer ones erased
+    # less of the band than asked (1.5 % of the mask once)
+    stroke = ActionChains(driver).move_to_element_with_offset(canvas, -12 * step, 0).click_and_hold()
+    for _ in range(24):
         stroke = stroke.move_by_offset(step, 0)
     stroke.release().perform()
 
@@ -357,12 +359,17 @@ def test_app_in_browser(checkpoint, uploads, sample_root, tmp_path, monkeypatch)
 
         # Erase a band of that mask in the editor and use it: the mask shown and the view the model sees
         # change.
-        _erase_a_band(driver)
-        driver.find_element(By.ID, "volt3d-mask-apply").click()
         def area(picture: np.ndarray) -> int:
             return int((picture[:, 328:, 0] > 127).sum())  # of the mask, the picture's right half
 
-        drawn = _gallery_once(driver, "volt3d-masks", len(names), lambda g: area(g[4]) < area(uploaded))
+        before = area(uploaded)
+        for _ in range(3):  # a stroke the browser took only part of is drawn again over the same band
+            _erase_a_band(driver)
+            driver.find_element(By.ID, "volt3d-mask-apply").click()
+            drawn = _gallery_once(driver, "volt3d-masks", len(names), lambda g, b=before: area(g[4]) < b)
+            if area(drawn[4]) < 0.97 * area(uploaded):
+                break
+            before = area(drawn[4])
         assert 0.3 * area(uploaded) < area(drawn[4]) < 0.97 * area(uploaded)  # a band of the mask erased
         driver.find_element(By.CSS_SELECTOR, "#volt3d-run").click()
         seen_drawn = _gallery_once(driver, "volt3d-seen", len(names),
