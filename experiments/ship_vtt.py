@@ -132,10 +132,12 @@ def cmd_report(args) -> int:
         raise SystemExit(f"{FRESH}: no objects; make them with `volt3d data generate --out {FRESH} "
                          f"--per-category {FRESH_ARGS['per_category']} --seed {FRESH_ARGS['seed']}`")
     c, name = CANDIDATES[args.name], args.name
+    models = {name: args.run / "checkpoints" / "best", "evolt-small": "evolt-small"}
+    if args.only and args.only not in models:
+        raise SystemExit(f"--only {args.only}: not a model of this report; give one of {', '.join(models)}")
     record = load_record(c["record"])
     record.update(machine=machine(), fresh=FRESH_ARGS, views=list(VIEWS), run=_run_summary(args.run))
     save_record(c["record"], record)
-    models = {name: args.run / "checkpoints" / "best", "evolt-small": "evolt-small"}
     for model, ckpt in models.items():
         if args.only and model != args.only:
             continue
