@@ -54,6 +54,10 @@ ARMS = {
     # as four tokens per view): with both, VTT differs from AttSets only in its token mixing and queries
     "vtt-r2n2": ("vtt", 0, {"mixing": "pooled", "readout": "pooled", "upsample": "residual",
                             "backbone": "r2n2", "input_size": 64, "tokens": 2}),
+    # vtt-r2n2 with VTT's transposed-convolution head in place of the residual 3-D decoder (one change):
+    # vtt-pooled led vtt-residual by 0.010 at 24 views with it, and it costs less in fp32
+    "vtt-r2n2-conv": ("vtt", 0, {"mixing": "pooled", "readout": "pooled", "upsample": "conv",
+                                 "backbone": "r2n2", "input_size": 64, "tokens": 2}),
 }
 
 

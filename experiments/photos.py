@@ -345,14 +345,18 @@ def ship_photo_model(best: Path, *, data_command: str, split_root: Path, out_dir
     (PRETRAINED_DIR / f"{SHIPPED_NAME}.json").write_text(json.dumps(meta, indent=1) + "\n")
 
 
-def _segmenter() -> dict:
-    """The shipped segmenter: its file's sha256 and the rule that shipped it (its card's ``shipped_by``)."""
+def _sha256(path: Path) -> str:
     import hashlib
 
+    return hashlib.sha256(path.read_bytes()).hexdigest()
+
+
+def _segmenter() -> dict:
+    """The shipped segmenter: its file's sha256 and the rule that shipped it (its card's ``shipped_by``)."""
     from volt3d.segment import SHIPPED
 
     card = json.loads(SHIPPED.with_suffix(".json").read_text())
-    return {"sha256": hashlib.sha256(SHIPPED.read_bytes()).hexdigest(), "shipped_by": card.get("shipped_by")}
+    return {"sha256": _sha256(SHIPPED), "shipped_by": card.get("shipped_by")}
 
 
 def cmd_card(args) -> int:
@@ -366,9 +370,13 @@ def cmd_card(args) -> int:
     if made_with != shipped:
         raise SystemExit(f"{args.record}: its segmenter ({made_with or 'not recorded'}) is not the shipped "
                          f"one ({shipped}); rerun `report` with a new --record first")
+    # a run's checkpoint scored before it was packaged counts as the packaged model whose weights it is
+    packaged = {_sha256(w): w.stem for w in PRETRAINED_DIR.glob("*.safetensors")}
     written = []
     for res in record.get("models", {}).values():
-        card_path = PRETRAINED_DIR / f"{res['checkpoint']}.json"
+        weights = ROOT / res["checkpoint"] / "model.safetensors"
+        name = packaged.get(_sha256(weights), res["checkpoint"]) if weights.is_file() else res["checkpoint"]
+        card_path = PRETRAINED_DIR / f"{name}.json"
         if not card_path.is_file() or not all(j in res for j in PHOTO_JOBS):
             continue
         card = json.loads(card_path.read_text())

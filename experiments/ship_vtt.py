@@ -57,6 +57,7 @@ FRESH = RUNS / "fresh"  # objects of another seed: `volt3d data generate --out r
 FRESH_ARGS = {"per_category": 100, "seed": 20261222}
 RESULTS = ROOT / "results" / "ship-vtt"
 VIEWS = (1, 2, 3, 4, 8, 24)
+REPLACES = "evolt-small-wise"  # the default before a VTT: scored beside, where a record has it
 # name -> the model, where it starts, the data it trains on, its steps and record
 CANDIDATES = {
     "vtt-small": {
@@ -132,7 +133,8 @@ def cmd_report(args) -> int:
         raise SystemExit(f"{FRESH}: no objects; make them with `volt3d data generate --out {FRESH} "
                          f"--per-category {FRESH_ARGS['per_category']} --seed {FRESH_ARGS['seed']}`")
     c, name = CANDIDATES[args.name], args.name
-    models = {name: args.run / "checkpoints" / "best", "evolt-small": "evolt-small"}
+    # evolt-small: what issue 27's targets are against; evolt-small-wise: the default it would replace
+    models = {name: args.run / "checkpoints" / "best", "evolt-small": "evolt-small", **{REPLACES: REPLACES}}
     if args.only and args.only not in models:
         raise SystemExit(f"--only {args.only}: not a model of this report; give one of {', '.join(models)}")
     record = load_record(c["record"])
@@ -175,10 +177,14 @@ def tables(record: dict, name: str) -> list[str]:
     a, b = (record["models"][n] for n in (name, "evolt-small"))
     for job in ("v2 test", "fresh objects", "real objects"):
         pri = record["priors"][job]
+        others = [("evolt-small", b)]
+        if job in record["models"].get(REPLACES, {}):  # records before it was scored beside lack it
+            others.append((REPLACES, record["models"][REPLACES]))
         rows = [[n, *(f"{m[job][str(v)]['iou']:.3f} / {m[job][str(v)]['fscore']:.3f}" for v in VIEWS)]
-                for n, m in ((name, a), ("evolt-small", b))]
-        gain = [{k: a[job][str(v)][k] - b[job][str(v)][k] for k in ("iou", "fscore")} for v in VIEWS]
-        rows.append([f"{name} − evolt-small", *(f"{g['iou']:+.3f} / {g['fscore']:+.3f}" for g in gain)])
+                for n, m in ((name, a), *others)]
+        for other, m in others:
+            gain = [{k: a[job][str(v)][k] - m[job][str(v)][k] for k in ("iou", "fscore")} for v in VIEWS]
+            rows.append([f"{name} − {other}", *(f"{g['iou']:+.3f} / {g['fscore']:+.3f}" for g in gain)])
         rows.append(["priors: category / global", *([""] * (len(VIEWS) - 1)),
                      f"{pri['category']:.3f} / {pri['global']:.3f}"])
         n = a[job]["24"]["n"]
@@ -240,7 +246,8 @@ def main(argv: list[str] | None = None) -> int:
     t.add_argument("--val-every", type=int, default=1000)
     r = sub.add_parser("report")
     r.add_argument("--fscore-objects", type=int, default=390, help="F-Score on the first N test objects")
-    r.add_argument("--only", help="score this model only (the candidate or evolt-small); no tables")
+    r.add_argument("--only", help=f"score this model only (the candidate, evolt-small or {REPLACES});"
+                   " no tables")
     sh = sub.add_parser("ship")
     for q in (t, r, sh):
         q.add_argument("--name", choices=list(CANDIDATES), default="vtt-small")

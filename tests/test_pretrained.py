@@ -1,5 +1,6 @@
-"""The shipped EVolT-small (docs/pretrained.md): it loads by name everywhere a checkpoint is taken, and it
-reconstructs freshly generated objects of the large procedural set's test split above a measured floor."""
+"""The shipped models (docs/pretrained.md; the default, docs/pretrained-vtt-r2n2.md): they load by name
+everywhere a checkpoint is taken, and reconstruct freshly generated objects of the large procedural set's
+test split above a measured floor."""
 
 from __future__ import annotations
 
@@ -22,8 +23,9 @@ from volt3d.data.procedural.shapes import FAMILIES
 LARGE_PER_CATEGORY, LARGE_SEED, GENERATOR = shipped_data("evolt-small")
 PER_CATEGORY = 2  # test objects generated here, per category: 26 in all
 # Mean IoU of these 26 objects (generator v2) measured when the weights were shipped (2026-12-16): 0.7690
-# at 24 views, 0.6421 at 1 view (evolt-small-wise, the default, 2026-12-22: 0.7617 and 0.6314); the floors
-# leave a margin for other CPUs' bf16 rounding and Mesa versions.
+# at 24 views, 0.6421 at 1 view (evolt-small-wise, the default of 2026-12-22: 0.7617 and 0.6314;
+# vtt-r2n2-small, the default since 2026-12-25: 0.7841 and 0.6435); the floors leave a margin for other
+# CPUs' bf16 rounding and Mesa versions.
 # The category mean shape scores 0.40 on the v2 test objects (docs/pretrained.md).
 IOU_FLOOR_24 = 0.70
 IOU_FLOOR_1 = 0.58
@@ -86,16 +88,27 @@ def test_commands_take_the_name_and_default_to_it(fresh, tmp_path, capsys):
     assert volt3d.load().meta["pretrained"]["name"] == default  # the API's default too
 
 
-def test_the_default_is_a_shipped_interpolation_of_two_shipped_models():
-    """evolt-small-wise = (1 - a) evolt-small + a evolt-small-photo, tensor by tensor
-    (docs/pretrained-wise.md)."""
-    from safetensors.torch import load_file
-
+def test_the_default_is_a_shipped_view_token_transformer():
+    """The default is VTT (docs/view-tokens.md) on 64² views, within the 10 MB a shipped model may take,
+    and its card names where it started and the data it saw, both cameras."""
     assert volt3d.DEFAULT_MODEL in checkpoint.PRETRAINED
     weights, meta = checkpoint.resolve(volt3d.DEFAULT_MODEL)
     assert weights.stat().st_size <= 10 * 2**20
+    m = json.loads(meta.read_text())
+    assert m["model"]["name"] == "vtt" and m["input_size"] == 64 and m["threshold_source"] == "val"
+    assert m["pretrained"]["data"]["cameras"] == ["r2n2", "photo"] and m["pretrained"]["started_from"]["name"]
+    assert volt3d.load().model.__class__.__name__ != volt3d.load("evolt-small").model.__class__.__name__
+
+
+def test_evolt_small_wise_is_a_shipped_interpolation_of_two_shipped_models():
+    """evolt-small-wise (the default until 2026-12-25) = (1 - a) evolt-small + a evolt-small-photo, tensor
+    by tensor (docs/pretrained-wise.md)."""
+    from safetensors.torch import load_file
+
+    weights, meta = checkpoint.resolve("evolt-small-wise")
+    assert weights.stat().st_size <= 10 * 2**20
     alpha = json.loads(meta.read_text())["pretrained"]["interpolation"]["alpha"]
-    mix, a, b = (load_file(checkpoint.resolve(n)[0]) for n in (volt3d.DEFAULT_MODEL, "evolt-small",
+    mix, a, b = (load_file(checkpoint.resolve(n)[0]) for n in ("evolt-small-wise", "evolt-small",
                                                                 "evolt-small-photo"))
     key = next(k for k in mix if mix[k].is_floating_point() and mix[k].numel() > 100)
     expected = (1 - alpha) * a[key].double() + alpha * b[key].double()
