@@ -1,5 +1,6 @@
-"""Issue 27, item 4: a VTT for the default model, trained on the best data here. Two candidates
-(``--name``, ``CANDIDATES``): ``vtt-small``, below, and ``vtt-r2n2-small``, at the end of this text.
+"""Issue 27, item 4: a VTT for the default model, trained on the best data here. Three candidates
+(``--name``, ``CANDIDATES``): ``vtt-small``, below, ``vtt-r2n2-small`` (the default since 2026-12-25) and
+``vtt-r2n2-conv-small``, at the end of this text.
 
     python experiments/fine_tune_v2.py data     # the v2 set: 13,000 train / 390 val / 1,300 test objects
     python experiments/photos.py data           # photo-camera views of 2,600 of those training objects
@@ -35,6 +36,12 @@ validated on both cameras' val objects:
     python experiments/photo_all.py data
     python experiments/ship_vtt.py train --name vtt-r2n2-small
     python experiments/ship_vtt.py report --name vtt-r2n2-small
+
+``vtt-r2n2-conv-small`` is the same recipe from the long comparison's ``vtt-r2n2-conv`` arm (VTT's
+transposed-convolution head in place of the residual 3-D decoder):
+
+    python experiments/long_compare.py train --arms vtt-r2n2-conv
+    python experiments/ship_vtt.py train --name vtt-r2n2-conv-small
 """
 
 from __future__ import annotations
@@ -72,6 +79,14 @@ CANDIDATES = {
         "init_from": LONG_RUNS / "vtt-r2n2" / "checkpoints" / "best", "init_partial": False,
         "data": ROOT / "runs" / "photos" / "data-all", "steps": 24_000,
         "record": RESULTS / "vtt-r2n2-small.json",
+        "data_command": "python experiments/fine_tune_v2.py data; python experiments/photo_all.py data",
+        "photo_cameras": {"command": "python experiments/photo_all.py data", "objects": "p-<id>"}},
+    # the same from the long comparison's vtt-r2n2-conv arm (the transposed-convolution head)
+    "vtt-r2n2-conv-small": {
+        "model": {"model": "vtt", "preset": "small", "model_overrides": arm_spec("vtt-r2n2-conv")[2]},
+        "init_from": LONG_RUNS / "vtt-r2n2-conv" / "checkpoints" / "best", "init_partial": False,
+        "data": ROOT / "runs" / "photos" / "data-all", "steps": 24_000,
+        "record": RESULTS / "vtt-r2n2-conv-small.json",
         "data_command": "python experiments/fine_tune_v2.py data; python experiments/photo_all.py data",
         "photo_cameras": {"command": "python experiments/photo_all.py data", "objects": "p-<id>"}},
 }
