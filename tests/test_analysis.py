@@ -84,6 +84,27 @@ def test_analyze_checkpoints_finds_evaluation(tmp_path, sample_root, tiny_models
     assert (tmp_path / "out" / "qualitative.png").is_file() and (tmp_path / "out" / "views.png").is_file()
 
 
+def test_analyze_says_when_a_model_has_no_view_attention(tmp_path, sample_root, capsys):
+    """VTT with pooled mixing (the shipped default's) fuses views without attention: the command says so
+    rather than leaving the divergence figures out silently; an EVolT beside it still gets them."""
+    from volt3d.checkpoint import save_checkpoint
+    from volt3d.cli import main
+
+    torch.manual_seed(0)
+    pooled = create_model("vtt", "small", mixing="pooled", readout="pooled", d=32, heads=2, d_ff=64)
+    runs = {"pooled": pooled, "evolt": create_model("evolt", "small", **TINY)}
+    for name, model in runs.items():
+        save_checkpoint(tmp_path / name, model.eval(), {"threshold": 0.3})
+    assert main(["analyze", "--checkpoint", str(tmp_path / "pooled"), str(tmp_path / "evolt"), "--data",
+                 str(sample_root), "--objects", "1", "--out", str(tmp_path / "out")]) == 0
+    out = capsys.readouterr().out
+    saved = json.loads((tmp_path / "out" / "analysis.json").read_text())
+    (no_attention,) = [lab for lab, m in saved["models"].items() if m["divergence"] is None]
+    assert no_attention.startswith("VTT") and f"{no_attention}: no view-to-view attention" in out
+    assert "EVolT" not in out.split("wrote")[0]
+    assert (tmp_path / "out" / "divergence.png").is_file()
+
+
 def test_render_voxels():
     empty = plots.render_voxels(np.zeros((32, 32, 32)), size=96)
     assert empty.shape == (96, 96, 3) and np.all(empty == 1)

@@ -183,6 +183,10 @@ def cmd_analyze(args: argparse.Namespace) -> int:
     result = analyze_checkpoints(checkpoints, args.data, out, device=args.device, split_file=args.split_file,
                                  n_objects=args.objects, n_views=args.views, batch_size=args.batch_size,
                                  progress=args.progress)
+    for lab, entry in result["models"].items():
+        if "divergence" in entry and entry["divergence"] is None:  # e.g. the default, VTT with pooled mixing
+            print(f"{lab}: no view-to-view attention (its views are fused without it): no divergence or "
+                  "attention figure for it")
     print(f"wrote {len(result['figures'])} figures and analysis.json to {out}")
     return 0
 
