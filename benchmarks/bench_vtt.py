@@ -3,11 +3,12 @@
     .venv/bin/python benchmarks/bench_vtt.py            # -> benchmarks/vtt.json
 
 The small presets of EVolT, VTT, VTT with AttSets' pooling (``vtt-pooled``: mixing=pooled,
-readout=pooled) and the candidate default ``vtt-r2n2`` (the long comparison's arm of that name: AttSets'
-64² input and R2N2 encoder, its residual 3-D decoder), batch 1 (one object, as `volt3d reconstruct`),
-M = 1, 8, 24 views, each at its own input size (128², vtt-r2n2 64²), in fp32 and through ``FastInference``
-(``-fast``: bf16 weights, channels-last, what `volt3d reconstruct` runs by default where the CPU has
-bf16); the model forward only (image decoding and masking are the same for all). Weights do not change
+readout=pooled), the default ``vtt-r2n2`` (the long comparison's arm of that name: AttSets' 64² input
+and R2N2 encoder, its residual 3-D decoder) and ``vtt-r2n2-conv`` (the same with VTT's
+transposed-convolution head), batch 1 (one object, as `volt3d reconstruct`), M = 1, 8, 24 views, each at
+its own input size (128², the vtt-r2n2 pair 64²), in fp32 and through ``FastInference`` (``-fast``: bf16
+weights, channels-last, what `volt3d reconstruct` runs by default where the CPU has bf16); the model
+forward only (image decoding and masking are the same for all). Weights do not change
 the cost, so the models are freshly built. They are timed interleaved, each the median of ``REPS`` after
 warm-up, so that load from other processes hits all alike; the load average at start and end is recorded.
 """
@@ -31,7 +32,9 @@ OUT = Path(__file__).resolve().parent / "vtt.json"
 MODELS = {"evolt": ("evolt", {}), "vtt": ("vtt", {}),
           "vtt-pooled": ("vtt", {"mixing": "pooled", "readout": "pooled"}),
           "vtt-r2n2": ("vtt", {"mixing": "pooled", "readout": "pooled", "upsample": "residual",
-                               "backbone": "r2n2", "input_size": 64, "tokens": 2})}
+                               "backbone": "r2n2", "input_size": 64, "tokens": 2}),
+          "vtt-r2n2-conv": ("vtt", {"mixing": "pooled", "readout": "pooled", "upsample": "conv",
+                                    "backbone": "r2n2", "input_size": 64, "tokens": 2})}
 
 
 def _cpu() -> str:
