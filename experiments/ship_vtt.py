@@ -149,7 +149,7 @@ def cmd_report(args) -> int:
                          f"--per-category {FRESH_ARGS['per_category']} --seed {FRESH_ARGS['seed']}`")
     c, name = CANDIDATES[args.name], args.name
     # evolt-small: what issue 27's targets are against; evolt-small-wise: the default it would replace
-    models = {name: args.run / "checkpoints" / "best", "evolt-small": "evolt-small", **{REPLACES: REPLACES}}
+    models = {name: args.run / "checkpoints" / "best", "evolt-small": "evolt-small", REPLACES: REPLACES}
     if args.only and args.only not in models:
         raise SystemExit(f"--only {args.only}: not a model of this report; give one of {', '.join(models)}")
     record = load_record(c["record"])
@@ -209,8 +209,8 @@ def tables(record: dict, name: str) -> list[str]:
 
 
 def cmd_ship(args) -> int:
-    """Copy the run's best checkpoint into the package as ``vtt-small`` (weights as trained, fp32; the meta
-    with where it came from and the report's figures)."""
+    """Copy the run's best checkpoint into the package under the candidate's name (weights as trained,
+    fp32; the meta with where it came from and the report's figures)."""
     import json
     import shutil
 
