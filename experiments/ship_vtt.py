@@ -65,6 +65,19 @@ FRESH_ARGS = {"per_category": 100, "seed": 20261222}
 RESULTS = ROOT / "results" / "ship-vtt"
 VIEWS = (1, 2, 3, 4, 8, 24)
 REPLACES = "evolt-small-wise"  # the default before a VTT: scored beside, where a record has it
+
+
+def from_arm(arm: str) -> dict:
+    """A candidate that starts from every tensor of a long-comparison arm's best checkpoint and trains on
+    both cameras of the 13,000 v2 training objects for 24,000 steps."""
+    return {"model": {"model": "vtt", "preset": "small", "model_overrides": arm_spec(arm)[2]},
+            "init_from": LONG_RUNS / arm / "checkpoints" / "best", "init_partial": False,
+            "data": ROOT / "runs" / "photos" / "data-all", "steps": 24_000,
+            "record": RESULTS / f"{arm}-small.json",
+            "data_command": "python experiments/fine_tune_v2.py data; python experiments/photo_all.py data",
+            "photo_cameras": {"command": "python experiments/photo_all.py data", "objects": "p-<id>"}}
+
+
 # name -> the model, where it starts, the data it trains on, its steps and record
 CANDIDATES = {
     "vtt-small": {
@@ -74,21 +87,9 @@ CANDIDATES = {
         "data_command": "python experiments/fine_tune_v2.py data; python experiments/photos.py data; "
                         "python experiments/ship_vtt.py data",
         "photo_cameras": {"command": "python experiments/photos.py data", "objects": "p-<id>"}},
-    "vtt-r2n2-small": {
-        "model": {"model": "vtt", "preset": "small", "model_overrides": arm_spec("vtt-r2n2")[2]},
-        "init_from": LONG_RUNS / "vtt-r2n2" / "checkpoints" / "best", "init_partial": False,
-        "data": ROOT / "runs" / "photos" / "data-all", "steps": 24_000,
-        "record": RESULTS / "vtt-r2n2-small.json",
-        "data_command": "python experiments/fine_tune_v2.py data; python experiments/photo_all.py data",
-        "photo_cameras": {"command": "python experiments/photo_all.py data", "objects": "p-<id>"}},
+    "vtt-r2n2-small": from_arm("vtt-r2n2"),
     # the same from the long comparison's vtt-r2n2-conv arm (the transposed-convolution head)
-    "vtt-r2n2-conv-small": {
-        "model": {"model": "vtt", "preset": "small", "model_overrides": arm_spec("vtt-r2n2-conv")[2]},
-        "init_from": LONG_RUNS / "vtt-r2n2-conv" / "checkpoints" / "best", "init_partial": False,
-        "data": ROOT / "runs" / "photos" / "data-all", "steps": 24_000,
-        "record": RESULTS / "vtt-r2n2-conv-small.json",
-        "data_command": "python experiments/fine_tune_v2.py data; python experiments/photo_all.py data",
-        "photo_cameras": {"command": "python experiments/photo_all.py data", "objects": "p-<id>"}},
+    "vtt-r2n2-conv-small": from_arm("vtt-r2n2-conv"),
 }
 
 
