@@ -225,16 +225,17 @@ def cmd_ship(args) -> int:
     record = load_record(c["record"])
     v2 = load_meta("evolt-small")["pretrained"]["data"]
     split = json.loads((c["data"] / "ShapeNet.json").read_text())
-    meta["config"].update(data_root="DATA", out_dir=f"runs/ship-vtt/{name}")
+    origin = Path(c["init_from"])
+    start_name = origin.relative_to(ROOT).as_posix() if origin.is_absolute() else str(origin)
+    meta["config"].update(data_root="DATA", out_dir=f"runs/ship-vtt/{name}", init_from=start_name)
     fresh_model = create_model(model["model"], model["preset"], **model["model_overrides"])
     start = init_weights(fresh_model, str(c["init_from"]), partial=c["init_partial"])  # what the start copied
-    origin = Path(c["init_from"])
     meta["pretrained"] = {
         "name": name,
         "data": {**v2, "command": c["data_command"], "cameras": ["r2n2", "photo"],
                  "photo_cameras": c["photo_cameras"],
                  "split": {k: sum(len(e[k]) for e in split) for k in ("train", "val", "test")}},
-        "started_from": {"name": origin.relative_to(ROOT).as_posix() if origin.is_absolute() else str(origin),
+        "started_from": {"name": start_name,
                          "init_partial": c["init_partial"], "tensors_copied": start["init_copied"],
                          "tensors_fresh": start["init_fresh"]},
         "recipe": {"model": model["model"], "overrides": model["model_overrides"], "lr": meta["config"]["lr"],
