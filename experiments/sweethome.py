@@ -14,8 +14,13 @@ its materials and textures (trimesh), and rendered by the procedural generator's
 (:class:`volt3d.data.procedural.render.Renderer`) twice: from 24 R2N2 cameras into ``data-r2n2/`` and
 from 24 photo cameras, framed, into ``data-photo/`` (:mod:`volt3d.data.procedural.photo`), both in the
 R2N2 layout with a ``ShapeNet.json`` split (one in ten to val and one in ten to test, by the hash of the
-catalogue id). No voxels: these roots train and validate the segmenter, whose target is the render's
-alpha. ``manifest.json`` names each model's catalogue, id, name, creator, licence file and sha256.
+catalogue id). These roots train and validate the segmenter, whose target is the render's alpha. Each
+object also gets its 32³ voxels in both roots (``ShapeNetVox32/<tax>/<id>/model.binvox``, by
+:func:`volt3d.data.procedural.voxelize.mesh_occupancy`: the surface and the filled interior), so that
+its val and test objects, which no model trains on, give reconstructions of real meshes a ground truth
+(``experiments/photo_proxy.py``). ``--voxels-only`` writes the voxels of the objects already rendered
+and renders nothing. ``manifest.json`` names each model's catalogue, id, name, creator, licence file and
+sha256.
 """
 
 from __future__ import annotations
@@ -150,6 +155,25 @@ def write_views(root: Path, tax: str, mid: str, images: np.ndarray, rows: np.nda
     (folder / "renderings.txt").write_text("".join(f"{n}\n" for n in names))
 
 
+def write_voxels(out: Path, tax: str, mid: str, mesh: tuple[np.ndarray, ...]) -> None:
+    """The mesh's 32³ voxels into both roots under ``out``, in the R2N2 layout, of the model turned a
+    quarter about +Y from Sweet Home's front (+Z) to ShapeNet's and the procedural objects' (+X):
+    ``(x, y, z) -> (z, y, -x)``. The renders and their metadata stay in the catalogue's frame; a model,
+    which reads the images only, sees the turned object from azimuths 90° off the metadata's, and its
+    voxels are in the frame that every R2N2-trained model predicts in. (Kept as rendered, the voxels
+    scored evolt-small's reconstructions of the 28 val objects from 5 views at 0.289 IoU; turned, 0.470;
+    chairs, whose front is not their back, 0.27 and 0.50: the direction.)"""
+    from volt3d.data.binvox import write_binvox
+    from volt3d.data.procedural.voxelize import mesh_occupancy
+
+    verts, _, _, faces = mesh
+    turned = verts[faces][..., [2, 1, 0]] * np.array([1.0, 1.0, -1.0])
+    occupancy, scale, translate = mesh_occupancy(turned)
+    for root in ("data-r2n2", "data-photo"):
+        write_binvox(out / root / "ShapeNetVox32" / tax / mid / "model.binvox", occupancy,
+                     scale=scale, translate=tuple(float(f"{t:.6g}") for t in translate))
+
+
 def main(argv: list[str] | None = None) -> int:
     from volt3d.data.camera import camera_from_metadata
     from volt3d.data.procedural import photo
@@ -159,6 +183,8 @@ def main(argv: list[str] | None = None) -> int:
     p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     p.add_argument("--src", type=Path, required=True, help="the folder holding the downloaded .deb")
     p.add_argument("--out", type=Path, required=True)
+    p.add_argument("--voxels-only", action="store_true",
+                   help="write the voxels of the objects already rendered under --out; render nothing")
     a = p.parse_args(argv)
     debs = sorted(a.src.glob(f"{PACKAGE}_*.deb"))
     if not debs:
@@ -166,7 +192,7 @@ def main(argv: list[str] | None = None) -> int:
     unpacked = a.out / "unpacked"
     unpacked.mkdir(parents=True, exist_ok=True)
     subprocess.run(["dpkg-deb", "-x", str(debs[-1]), str(unpacked)], check=True)
-    renderer, manifest, splits = Renderer(137), [], {}
+    renderer, manifest, splits = None if a.voxels_only else Renderer(137), [], {}
     for sh3f in sorted(unpacked.glob("usr/share/sweethome3d/furniture/*.sh3f")):
         with zipfile.ZipFile(sh3f) as z:
             for entry in catalogue(sh3f):
@@ -179,6 +205,14 @@ def main(argv: list[str] | None = None) -> int:
                 except (ValueError, KeyError, IndexError, OSError, TypeError) as e:
                     print(f"{sh3f.name}: {entry['model']}: skipped ({e})", flush=True)
                     continue
+                if a.voxels_only:
+                    if not (a.out / "data-r2n2" / "ShapeNetRendering" / tax / mid).is_dir():
+                        raise SystemExit(f"{a.out}: {entry['name']} ({mid}) was never rendered: run "
+                                         "without --voxels-only first")
+                    write_voxels(a.out, tax, mid, mesh)
+                    print(f"voxels of {tax} {mid}", flush=True)
+                    continue
+                write_voxels(a.out, tax, mid, mesh)
                 rng = np.random.default_rng(int(hashlib.sha256(mid.encode()).hexdigest()[:12], 16))
                 rows = sample_views(rng)
                 write_views(a.out / "data-r2n2", tax, mid,
@@ -194,6 +228,8 @@ def main(argv: list[str] | None = None) -> int:
                                  "split": split, "faces": len(mesh[3]),
                                  "model_sha256": hashlib.sha256(z.read(entry["model"])).hexdigest()})
                 print(f"{len(manifest):4d} {tax} {split:5s} {entry['name']}", flush=True)
+    if a.voxels_only:
+        return 0
     split_json = [{"taxonomy_id": t, "taxonomy_name": t, **s} for t, s in sorted(splits.items())]
     for root in ("data-r2n2", "data-photo"):
         (a.out / root / "ShapeNet.json").write_text(json.dumps(split_json, indent=1) + "\n")

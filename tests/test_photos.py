@@ -315,6 +315,23 @@ def test_the_real_photo_set_pastes_each_view_on_a_photograph(sample_root, tmp_pa
     assert photos.mask_iou(np.asarray(Image.open(truth)) / 255.0, truth) == 1.0
 
 
+def test_the_real_photo_set_takes_other_photographs_and_splits(sample_root, tmp_path):
+    plain = {"red": np.full((300, 400, 3), (200, 20, 20), np.uint8)}
+    split = json.loads((sample_root / "ShapeNet.json").read_text())
+    assert not any(e["val"] for e in split)
+    out = photos.make_real_set(sample_root, tmp_path / "set", views=2, seed=1, photos=plain,
+                               splits=("val", "test"))
+    manifest = json.loads((out / photos.MANIFEST).read_text())
+    assert len(manifest["objects"]) == 2
+    assert all(o["photographs"] == ["red", "red"] for o in manifest["objects"])
+    o = photos.real_set_objects(out, sample_root)[0]
+    rgb = np.asarray(Image.open(o["photos"][0])).astype(int)
+    outside = np.asarray(Image.open(o["masks"][0])) == 0
+    assert np.abs(rgb[outside] - (200, 20, 20)).max(1).mean() < 12  # the photograph given, not skimage's
+    with pytest.raises(ValueError, match="no photographs"):
+        photos.make_real_set(sample_root, tmp_path / "none", photos={})
+
+
 def test_score_objects_scores_photos_and_clean_views_and_a_refusal_scores_zero(sample_root, tmp_path):
     from volt3d.inference import load
 

@@ -29,7 +29,12 @@ from volt3d.data.procedural.shapes import (
     build_shape,
     resolve_category,
 )
-from volt3d.data.procedural.voxelize import part_occupancy, part_occupancy_bruteforce, voxelize
+from volt3d.data.procedural.voxelize import (
+    mesh_occupancy,
+    part_occupancy,
+    part_occupancy_bruteforce,
+    voxelize,
+)
 
 SUBSET = ["chair", "lamp", "car"]
 # Objects thinner than ~2 voxels across most of their silhouette (poles, barrels, glider wings, canoes):
@@ -126,6 +131,34 @@ def test_fast_voxeliser_equals_the_definition(tax):
         or occ.any(axis=(0, 2))[[0, -1]].all()
         or occ.any(axis=(0, 1))[[0, -1]].all()
     ), "the longest side spans the grid, as binvox does"
+
+
+def test_a_box_mesh_voxelises_to_the_box_and_its_interior_is_filled():
+    lo, hi = np.array([-0.5, -0.25, -0.125]), np.array([0.5, 0.25, 0.125])
+    corners = np.array([[x, y, z] for x in (lo[0], hi[0]) for y in (lo[1], hi[1]) for z in (lo[2], hi[2])])
+    faces = [(0, 1, 3), (0, 3, 2), (4, 6, 7), (4, 7, 5), (0, 4, 5), (0, 5, 1), (2, 3, 7), (2, 7, 6),
+             (0, 2, 6), (0, 6, 4), (1, 5, 7), (1, 7, 3)]
+    occ, scale, translate = mesh_occupancy(corners[np.array(faces)])
+    assert scale == 1.0 and np.allclose(translate, lo)
+    expected = np.zeros_like(occ)
+    expected[:, 8:24, 12:20] = True  # faces on voxel boundaries fall to the inner voxel
+    assert np.array_equal(occ, expected)
+    with pytest.raises(ValueError, match="no triangles"):
+        mesh_occupancy(np.zeros((0, 3, 3)))
+
+
+@pytest.mark.parametrize("tax", ["03001627", "02958343", "03636649", "04379243"])
+def test_mesh_voxels_hold_the_solid_voxels_and_little_else(tax):
+    """The surface marks every voxel it passes, so the mesh grid holds the definition's and at most a
+    layer more (the definition asks for a sub-sample inside; a surface cannot tell which side is)."""
+    shape = build_shape(tax, np.random.default_rng([1, int(tax)]), "v2")
+    solid, scale, translate = voxelize(shape)
+    verts, _, _, faces = shape.mesh()
+    occ, mscale, mtranslate = mesh_occupancy(verts[faces])
+    assert mscale == scale and np.allclose(mtranslate, translate)
+    assert occ[solid].all()
+    assert (solid & occ).sum() / (solid | occ).sum() > 0.8
+    assert np.array_equal(occ & ~solid, occ & ~solid & ndimage.binary_dilation(solid, np.ones((3, 3, 3))))
 
 
 def test_thin_parts_survive_voxelisation():

@@ -12,6 +12,8 @@ from pathlib import Path
 import numpy as np
 import pytest
 
+from volt3d.data.binvox import read_binvox
+
 OBJ = """mtllib box.mtl
 v 0 0 0
 v 2 0 0
@@ -131,3 +133,13 @@ def test_the_import_writes_r2n2_roots_of_the_category_objects_only(tmp_path):
         red = rgba[rgba[..., 3] > 250][:, :3].astype(int)
         assert (red[:, 0] > red[:, 1] + 40).mean() > 0.9  # drawn in its material's colour
         assert len((rendering / "rendering_metadata.txt").read_text().splitlines()) == mod.VIEWS
+        # voxels of the filled box, turned from Sweet Home's front (+Z) to ShapeNet's (+X): the
+        # catalogue's width 20 / height 40 / depth 10 lie along z / y / x
+        vox = read_binvox(tmp_path / "out" / root / "ShapeNetVox32" / "03001627" / obj["id"] / "model.binvox")
+        occupied = np.argwhere(vox.occupancy)
+        assert tuple(np.ptp(occupied, axis=0) + 1) == (8, 32, 16) and len(occupied) == 8 * 32 * 16
+    binvox = tmp_path / "out" / "data-r2n2" / "ShapeNetVox32" / "03001627" / obj["id"] / "model.binvox"
+    before = binvox.read_bytes()
+    binvox.unlink()
+    assert mod.main(["--src", str(src), "--out", str(tmp_path / "out"), "--voxels-only"]) == 0
+    assert binvox.read_bytes() == before

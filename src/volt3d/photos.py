@@ -73,15 +73,22 @@ def paste_on_photo(rgba: np.ndarray, photo: np.ndarray, rng: np.random.Generator
 
 
 def make_real_set(real_root: str | Path, out: str | Path, *, views: int = 3, seed: int = 0,
-                  quality: int = 90) -> Path:
+                  quality: int = 90, photos: dict[str, np.ndarray] | None = None,
+                  splits: Sequence[str] = ("test",)) -> Path:
     """Write the set of real objects on real photographs under ``out``: ``<tax>-<id>/NN.jpg`` and
-    ``NN_mask.png`` for ``views`` random views of each test object of ``real_root``, and ``manifest.json``."""
+    ``NN_mask.png`` for ``views`` random views of each object of ``splits`` of ``real_root``, and
+    ``manifest.json``. ``photos`` ({name: RGB uint8}): the photographs, by default scikit-image's
+    (:func:`photographs`, evaluation only); other photographs make a development set of the same kind
+    (``experiments/photo_proxy.py``)."""
     real_root, out = Path(real_root), Path(out)
-    photos = photographs()
+    photos = photographs() if photos is None else photos
+    if not photos:
+        raise ValueError(f"{out}: no photographs to paste the objects on")
     names = sorted(photos)
     rng = np.random.default_rng(seed)
     objects = []
-    for tax, mid in split_items(load_split(real_root / "ShapeNet.json"), "test"):
+    entries = load_split(real_root / "ShapeNet.json")
+    for tax, mid in [item for split in splits for item in split_items(entries, split)]:
         folder = out / f"{tax}-{mid}"
         folder.mkdir(parents=True, exist_ok=True)
         render_dir = real_root / "ShapeNetRendering" / tax / mid / "rendering"

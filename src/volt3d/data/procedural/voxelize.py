@@ -132,3 +132,43 @@ def voxelize(
         occ |= part_occupancy(part, scale, dims, k, skip=occ)
     lo, _ = shape.bounds()
     return occ, scale, tuple(float(v) for v in lo)
+
+
+def mesh_occupancy(
+    triangles: np.ndarray, dims: int = DIMS, k: int = 4
+) -> tuple[np.ndarray, float, tuple[float, float, float]]:
+    """Occupancy bool (dims, dims, dims) [x, y, z], binvox ``scale`` and ``translate`` of a triangle
+    soup (float (T, 3, 3)), in the convention of :func:`voxelize`: the cube's side is the longest side
+    of the mesh's box, centred on the box.
+
+    For meshes that are not made of parts with an inside test (real models, rarely watertight): every
+    voxel the surface passes through (sampled on each triangle at a quarter of a voxel, ``k`` = 4, as
+    :func:`voxelize` samples solids), then every voxel the outside cannot reach through empty voxels
+    (``scipy.ndimage.binary_fill_holes``), which is what ShapeNetVox32's binvox grids store: the
+    surface and the filled interior. A mesh open by more than a voxel is left hollow there.
+    """
+    from scipy import ndimage
+
+    tri = np.asarray(triangles, dtype=np.float64).reshape(-1, 3, 3)
+    if not len(tri):
+        raise ValueError("mesh_occupancy: the mesh has no triangles")
+    lo, hi = tri.reshape(-1, 3).min(0), tri.reshape(-1, 3).max(0)
+    scale = float(f"{(hi - lo).max():.6g}")
+    centre, step = (lo + hi) / 2, scale / dims / k
+    edges = np.linalg.norm(tri - np.roll(tri, 1, axis=1), axis=2).max(1)
+    steps = np.maximum(1, np.ceil(edges / step)).astype(int)
+    occ = np.zeros((dims, dims, dims), dtype=bool)
+    for n in np.unique(steps):
+        i, j = np.meshgrid(np.arange(n + 1), np.arange(n + 1), indexing="ij")
+        keep = i + j <= n
+        a, b = i[keep] / n, j[keep] / n  # barycentric weights of a regular grid on the triangle
+        t = tri[steps == n]
+        for chunk in range(0, len(t), max(1, 2_000_000 // len(a))):
+            c = t[chunk:chunk + max(1, 2_000_000 // len(a))]
+            pts = (c[:, None, 0] * (1 - a - b)[None, :, None] + c[:, None, 1] * a[None, :, None]
+                   + c[:, None, 2] * b[None, :, None]).reshape(-1, 3)
+            # a point on a face between two voxels goes to the inner one (1 - 1e-9: towards the centre)
+            u = (pts - centre) / scale * (1 - 1e-9) + 0.5
+            idx = np.clip(np.floor(u * dims).astype(int), 0, dims - 1)
+            occ[idx[:, 0], idx[:, 1], idx[:, 2]] = True
+    return ndimage.binary_fill_holes(occ), scale, tuple(float(v) for v in lo)
