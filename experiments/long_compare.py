@@ -58,6 +58,9 @@ ARMS = {
     # vtt-pooled led vtt-residual by 0.010 at 24 views with it, and it costs less in fp32
     "vtt-r2n2-conv": ("vtt", 0, {"mixing": "pooled", "readout": "pooled", "upsample": "conv",
                                  "backbone": "r2n2", "input_size": 64, "tokens": 2}),
+    # its second seed: its lead over AttSets at 24 views (+0.004) was twice the largest two-seed spread
+    "vtt-r2n2-conv-seed1": ("vtt", 1, {"mixing": "pooled", "readout": "pooled", "upsample": "conv",
+                                       "backbone": "r2n2", "input_size": 64, "tokens": 2}),
 }
 
 

@@ -94,13 +94,13 @@ def objects(kind: str, draws: int) -> list[dict]:
 
 
 def cmd_report(args) -> int:
-    from photos import _scored, _segmenter, _split_priors
+    from photos import _scored, _segmenter, _split_priors, same_segmenter
 
     from volt3d.inference import load
 
     record = json.loads(args.record.read_text()) if args.record.is_file() else {}
     shipped = _segmenter()
-    if record.setdefault("segmenter", shipped)["sha256"] != shipped["sha256"]:
+    if not same_segmenter(record.setdefault("segmenter", shipped), shipped):
         raise SystemExit(f"{args.record}: made with another segmenter; start a new --record")
     record.update(machine=machine(), command="python " + " ".join(sys.argv), draws=args.draws)
     models = dict(a.split("=", 1) for a in args.also)
@@ -119,6 +119,61 @@ def cmd_report(args) -> int:
         args.record.write_text(json.dumps(record, indent=1) + "\n")
     print("\n".join(table(record)))
     return 0
+
+
+def cmd_masks(args) -> int:
+    """Mask IoU of the user's masking path (:func:`volt3d.masking.auto_masks`: the border matting where the
+    background is plain, else the segmenter, the views of an object together) on this set, per camera
+    kind and split, for each combination of the segmenter's input side, colour weight and shared
+    share: the knobs of :mod:`volt3d.segment` and :mod:`volt3d.masking` re-measured on real meshes over
+    held-out photographs. Choose on ``val``; ``test`` says whether the choice holds."""
+    import itertools
+
+    import numpy as np
+    from PIL import Image
+
+    from volt3d import masking, segment
+    from volt3d.photos import mask_iou
+
+    shipped = segment.shipped()
+    record = json.loads(args.out.read_text()) if args.out.is_file() else {}
+    record.update(machine=machine(), command="python " + " ".join(sys.argv), draws=args.draws,
+                  segmenter=_segmenter_sha())
+    rows = record.setdefault("configs", {})
+    for side, colour, shared in itertools.product(args.side, args.colour, args.shared):
+        key = f"side {side}, colour {colour}, shared {shared}"
+        if key in rows:
+            continue
+        seg = segment.Segmenter(shipped.net, side=side, flip=segment.FLIP, colour=colour)
+        t0, res = time.perf_counter(), {}
+        for kind in KINDS:
+            for obj in objects(kind, args.draws):
+                rgbs = [np.asarray(Image.open(f).convert("RGB")) for f in obj["photos"]]
+                found = masking.auto_masks(rgbs, [str(f) for f in obj["photos"]], seg, shared=shared)
+                ious = [0.0 if isinstance(a, Exception) else mask_iou(a[0], Path(m))
+                        for a, m in zip(found, obj["masks"], strict=True)]
+                split = "val" if obj["model_id"] in _val_ids() else "test"
+                res.setdefault(f"{kind}, {split}", []).extend(ious)
+        rows[key] = {k: float(np.mean(v)) for k, v in sorted(res.items())}
+        rows[key]["seconds"] = round(time.perf_counter() - t0, 1)
+        _log(f"{key}: " + ", ".join(f"{k} {v:.3f}" for k, v in rows[key].items()) + f" (load {load_avg()})")
+        args.out.parent.mkdir(parents=True, exist_ok=True)
+        args.out.write_text(json.dumps(record, indent=1) + "\n")
+    return 0
+
+
+def _segmenter_sha() -> str:
+    import hashlib
+
+    from volt3d import segment
+
+    return hashlib.sha256(segment.SHIPPED.read_bytes()).hexdigest()
+
+
+def _val_ids() -> set[str]:
+    from volt3d.data.r2n2 import load_split, split_items
+
+    return {m for _, m in split_items(load_split(SWEETHOME / "data-r2n2" / "ShapeNet.json"), "val")}
 
 
 def table(record: dict) -> list[str]:
@@ -148,8 +203,14 @@ def main(argv: list[str] | None = None) -> int:
     r.add_argument("--draws", type=int, default=2)
     r.add_argument("--record", type=Path, default=RECORD)
     r.add_argument("--also", nargs="+", required=True, metavar="NAME=CHECKPOINT")
+    k = sub.add_parser("masks")
+    k.add_argument("--draws", type=int, default=2)
+    k.add_argument("--side", type=int, nargs="+", default=[192])
+    k.add_argument("--colour", type=float, nargs="+", default=[0.8])
+    k.add_argument("--shared", type=float, nargs="+", default=[1.0])
+    k.add_argument("--out", type=Path, default=ROOT / "results" / "photos" / "proxy-masks.json")
     a = p.parse_args(argv)
-    return {"make": cmd_make, "report": cmd_report}[a.cmd](a)
+    return {"make": cmd_make, "report": cmd_report, "masks": cmd_masks}[a.cmd](a)
 
 
 if __name__ == "__main__":

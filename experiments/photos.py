@@ -164,9 +164,10 @@ def cmd_report(args) -> int:
     record = _record()
     shipped = _segmenter()
     made_with = record.setdefault("segmenter", shipped)
-    if made_with["sha256"] != shipped["sha256"]:
-        raise SystemExit(f"{args.record}: made with the segmenter of sha256 {made_with['sha256'][:12]}…, "
-                         f"not the shipped one: resume it with that segmenter or start a new --record")
+    if not same_segmenter(made_with, shipped):
+        raise SystemExit(f"{args.record}: made with the segmenter of sha256 {made_with['sha256'][:12]}… "
+                         f"reading at {made_with.get('read_side', 192)} px, not the shipped one: resume it "
+                         "with that segmenter or start a new --record")
     record.update(machine=machine(), command="python " + " ".join(sys.argv))
     retrained = str(args.run) not in ("", ".")
     models = {"shipped evolt-small": "evolt-small",
@@ -353,10 +354,17 @@ def _sha256(path: Path) -> str:
 
 def _segmenter() -> dict:
     """The shipped segmenter: its file's sha256 and the rule that shipped it (its card's ``shipped_by``)."""
-    from volt3d.segment import SHIPPED
+    from volt3d.segment import READ_SIDE, SHIPPED
 
     card = json.loads(SHIPPED.with_suffix(".json").read_text())
-    return {"sha256": _sha256(SHIPPED), "shipped_by": card.get("shipped_by")}
+    return {"sha256": _sha256(SHIPPED), "shipped_by": card.get("shipped_by"), "read_side": READ_SIDE}
+
+
+def same_segmenter(made_with: dict, shipped: dict) -> bool:
+    """Whether a record was made with the shipped segmenter: its weights and the side it reads photos at
+    (records from before ``read_side`` was kept read them at 192)."""
+    return (made_with.get("sha256") == shipped["sha256"]
+            and made_with.get("read_side", 192) == shipped["read_side"])
 
 
 def cmd_card(args) -> int:
@@ -365,11 +373,13 @@ def cmd_card(args) -> int:
     so that a card never states another segmenter's figures."""
     from volt3d.checkpoint import PRETRAINED_DIR
 
-    record, shipped = json.loads(args.record.read_text()), _segmenter()["sha256"]
-    made_with = record.get("segmenter", {}).get("sha256")
-    if made_with != shipped:
-        raise SystemExit(f"{args.record}: its segmenter ({made_with or 'not recorded'}) is not the shipped "
-                         f"one ({shipped}); rerun `report` with a new --record first")
+    record, shipped = json.loads(args.record.read_text()), _segmenter()
+    made_with = record.get("segmenter", {})
+    if not same_segmenter(made_with, shipped):
+        raise SystemExit(f"{args.record}: its segmenter ({made_with.get('sha256') or 'not recorded'}, read "
+                         f"at {made_with.get('read_side', 192)} px) is not the shipped one "
+                         f"({shipped['sha256']}, {shipped['read_side']} px); rerun `report` with a new "
+                         "--record first")
     # a run's checkpoint scored before it was packaged counts as the packaged model whose weights it is
     packaged = {_sha256(w): w.stem for w in PRETRAINED_DIR.glob("*.safetensors")}
     written = []

@@ -8,7 +8,7 @@ import json
 import pytest
 
 
-def _record(tmp_path, sha: str | None):
+def _record(tmp_path, sha: str | None, side: int | None = None):
     summary = {"iou_photo": 0.3, "iou_clean": 0.5, "mask_iou": 0.6, "objects": 7}
     split = {**summary, "objects": 130}
     rec = {"machine": {"date": "2026-12-25"},
@@ -20,7 +20,7 @@ def _record(tmp_path, sha: str | None):
            "priors": {"real objects": {"global": 0.1, "category": 0.4},
                       "procedural photo split": {"global": 0.2, "category": 0.4}, "v2 test": {}}}
     if sha is not None:
-        rec["segmenter"] = {"sha256": sha, "shipped_by": None}
+        rec["segmenter"] = {"sha256": sha, "shipped_by": None, **({"read_side": side} if side else {})}
     path = tmp_path / "photos.json"
     path.write_text(json.dumps(rec))
     return path
@@ -36,14 +36,18 @@ def test_card_writes_the_figures_of_the_shipped_segmenter_and_refuses_another(tm
     cards.mkdir()
     (cards / "evolt-small.json").write_text(json.dumps({"pretrained": {"name": "evolt-small"}}))
     monkeypatch.setattr(volt3d.checkpoint, "PRETRAINED_DIR", cards)
-    shipped = photos._segmenter()["sha256"]
+    shipped, side = photos._segmenter()["sha256"], photos._segmenter()["read_side"]
 
-    for sha in (None, "0" * 64):
+    # no segmenter recorded; other weights; the shipped weights reading photos at another side; a record
+    # without a side was made at 192 px, the only side before READ_SIDE was kept
+    other = None if side != 192 else 160
+    for sha, at in ((None, None), ("0" * 64, side), (shipped, side + 32), (shipped, other)):
         with pytest.raises(SystemExit, match="photos.json.*not the shipped"):
-            photos.main(["card", "--record", str(_record(tmp_path, sha))])
+            photos.main(["card", "--record", str(_record(tmp_path, sha, at))])
     assert "photos" not in json.loads((cards / "evolt-small.json").read_text())["pretrained"]
+    assert photos.same_segmenter({"sha256": shipped}, {"sha256": shipped, "read_side": 192})
 
-    assert photos.main(["card", "--record", str(_record(tmp_path, shipped))]) == 0
+    assert photos.main(["card", "--record", str(_record(tmp_path, shipped, side))]) == 0
     card = json.loads((cards / "evolt-small.json").read_text())["pretrained"]
     assert card["name"] == "evolt-small"  # the rest of the card kept
     got = card["photos"]

@@ -9,8 +9,11 @@ photographs the photo evaluation uses; its figures are in ``docs/segmenter.md``.
 
 The network (:class:`SegNet`) is a U-Net of five stride-2 stages (batch norm, ReLU; the shipped file's
 channels are in its metadata: 24–144 since stage 7, which widened stage 6's 16–96, ``WIDTHS``, by
-:func:`volt3d.segment_train.widen`): it reads the image with its longest side at ``SIDE`` px (both sides
-rounded to multiples of 32) and returns logits at half that resolution, resized bilinearly.
+:func:`volt3d.segment_train.widen`): it trains on ``SIDE``² composites and reads a photo with its longest
+side at ``READ_SIDE`` px (both sides rounded to multiples of 32; the training side: reading at 256 gave
+better masks on the development set of real meshes over held-out photographs,
+``experiments/photo_proxy.py``, but not better reconstructions from them) and returns logits at half
+that resolution, resized bilinearly.
 The mean of the image's and its mirror image's maps is then refined by a colour model of the image's
 own object and background (:func:`refine`).
 
@@ -31,7 +34,8 @@ import torch.nn.functional as F
 from scipy import ndimage
 from torch import nn
 
-SIDE = 192
+SIDE = 192  # the side of the composites it trains on (volt3d.segment_train)
+READ_SIDE = 192  # the longest side it reads a photo at (256 was measured and not taken: docs/segmenter.md)
 WIDTHS = (16, 32, 48, 64, 96)
 SHIPPED = Path(__file__).resolve().parent / "pretrained" / "segmenter.safetensors"
 MIN_CONFIDENCE = 0.6
@@ -195,7 +199,7 @@ def refine_views(rgbs: list[np.ndarray], probs: list[np.ndarray], weight: float 
 class Segmenter:
     """``Segmenter()(rgb)`` → (alpha float32 (H, W) in [0, 1], confidence, reason) for an RGB uint8 image."""
 
-    def __init__(self, net: SegNet, side: int = SIDE, flip: bool = FLIP, colour: float = COLOUR):
+    def __init__(self, net: SegNet, side: int = READ_SIDE, flip: bool = FLIP, colour: float = COLOUR):
         self.net = net.eval()
         self.side = int(side)
         self.flip = bool(flip)
