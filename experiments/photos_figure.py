@@ -1,8 +1,8 @@
 """The figure "photos → masks → reconstructions" (docs/img/photos.png), drawn through the user's path.
 
     python experiments/photos_figure.py \
-        --checkpoints evolt-small evolt-small-photo vtt-r2n2-small \
-        --labels evolt-small evolt-small-photo "default (vtt-r2n2-small)" --out docs/img/photos.png
+        --checkpoints evolt-small evolt-small-photo vtt-r2n2-conv-small \
+        --labels evolt-small evolt-small-photo "default (vtt-r2n2-conv-small)" --out docs/img/photos.png
 
 One row per object, in two groups: the seven real objects on real photographs
 (``runs/photos/real-on-photos``, written by ``volt3d photos make-real``) and one object of each of a few
