@@ -214,6 +214,28 @@ def cpu_name(m: dict, bf16: bool | None = None) -> str:
             + ("" if bf16 is None else ", bf16" if bf16 else ", fp32"))
 
 
+def seed_means(arms: dict) -> list[str]:
+    """A table of each system's test IoU as the mean over its seeds (``<arm>`` and ``<arm>-seed1``), with
+    the spread of two seeds, and which system leads each view count by that mean; empty when no arm has a
+    second seed."""
+    groups: dict[str, list[str]] = {}
+    for arm in arms:
+        groups.setdefault(arm.removesuffix("-seed1"), []).append(arm)
+    if all(len(g) == 1 for g in groups.values()):
+        return []
+    mean = {g: {v: sum(arms[a]["test"][str(v)]["iou"] for a in m) / len(m) for v in VIEWS}
+            for g, m in groups.items()}
+    rows = [[g, len(m)] + [f"{mean[g][v]:.3f}" + (
+        f" ± {abs(arms[m[0]]['test'][str(v)]['iou'] - arms[m[1]]['test'][str(v)]['iou']) / 2:.3f}"
+        if len(m) == 2 else "") for v in VIEWS] for g, m in groups.items()]
+    best = {v: max(mean, key=lambda g: mean[g][v]) for v in VIEWS}
+    lead = [g for g in groups if all(best[v] == g for v in VIEWS)]
+    return ["Each system as the mean of its seeds (± half the two seeds' difference), test IoU:", "",
+            md_table(["system", "seeds"] + [f"IoU {v}" for v in VIEWS], rows), "",
+            "By that mean, the best system at each view count: " + ", ".join(f"{v}: {best[v]}" for v in VIEWS)
+            + "." + (f" {lead[0]} leads every other system at every view count." if lead else "")]
+
+
 def doc(record: dict) -> str:
     """docs/long-compare.md from the record."""
     pri, arms = record["priors"], record["arms"]
@@ -252,7 +274,7 @@ def doc(record: dict) -> str:
         "compare only between arms trained on the same CPU (the last column: AMD's family 25 is Zen 3, 26 "
         "Zen 5). The recipe trains in bf16 autocast where the CPU has native bf16 (Zen 5) and in fp32 where "
         "it would be emulated (Zen 3): arms trained on different CPUs differ in precision too.", "",
-        md_table(header, rows), "", verdict, "",
+        md_table(header, rows), "", verdict, "", *seed_means(arms), "",
         "Real objects (`../shared/data/shapenet-r2n2-real`, one per category, scored only, at the threshold "
         "chosen on v2 val):", "",
         md_table(["arm", "IoU 1 view", "IoU 24 views", "F 24"], real), "",
