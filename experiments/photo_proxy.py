@@ -130,15 +130,16 @@ def cmd_masks(args) -> int:
     import itertools
 
     import numpy as np
+    from photos import _segmenter
     from PIL import Image
 
     from volt3d import masking, segment
     from volt3d.photos import mask_iou
 
-    shipped = segment.shipped()
+    shipped, val_ids = segment.shipped(), _val_ids()
     record = json.loads(args.out.read_text()) if args.out.is_file() else {}
     record.update(machine=machine(), command="python " + " ".join(sys.argv), draws=args.draws,
-                  segmenter=_segmenter_sha())
+                  segmenter=_segmenter()["sha256"])
     rows = record.setdefault("configs", {})
     for side, colour, shared in itertools.product(args.side, args.colour, args.shared):
         key = f"side {side}, colour {colour}, shared {shared}"
@@ -152,7 +153,7 @@ def cmd_masks(args) -> int:
                 found = masking.auto_masks(rgbs, [str(f) for f in obj["photos"]], seg, shared=shared)
                 ious = [0.0 if isinstance(a, Exception) else mask_iou(a[0], Path(m))
                         for a, m in zip(found, obj["masks"], strict=True)]
-                split = "val" if obj["model_id"] in _val_ids() else "test"
+                split = "val" if obj["model_id"] in val_ids else "test"
                 res.setdefault(f"{kind}, {split}", []).extend(ious)
         rows[key] = {k: float(np.mean(v)) for k, v in sorted(res.items())}
         rows[key]["seconds"] = round(time.perf_counter() - t0, 1)
@@ -160,14 +161,6 @@ def cmd_masks(args) -> int:
         args.out.parent.mkdir(parents=True, exist_ok=True)
         args.out.write_text(json.dumps(record, indent=1) + "\n")
     return 0
-
-
-def _segmenter_sha() -> str:
-    import hashlib
-
-    from volt3d import segment
-
-    return hashlib.sha256(segment.SHIPPED.read_bytes()).hexdigest()
 
 
 def _val_ids() -> set[str]:
