@@ -42,6 +42,13 @@ transposed-convolution head in place of the residual 3-D decoder):
 
     python experiments/long_compare.py train --arms vtt-r2n2-conv
     python experiments/ship_vtt.py train --name vtt-r2n2-conv-small
+
+``vtt-r2n2-conv-1v-small`` starts from the shipped ``vtt-r2n2-conv-small`` and trains on the same data at LR
+1e-4 for 8,000 steps with a view count drawn from [1, 8] rather than [2, 8]: one departure, one-view steps,
+where every VTT had tied evolt-small (fresh objects, 1 view):
+
+    python experiments/ship_vtt.py train --name vtt-r2n2-conv-1v-small
+    python experiments/ship_vtt.py train --name vtt-r2n2-conv-2v-small    # its control: [2, 8] views
 """
 
 from __future__ import annotations
@@ -65,6 +72,7 @@ FRESH_ARGS = {"per_category": 100, "seed": 20261222}
 RESULTS = ROOT / "results" / "ship-vtt"
 VIEWS = (1, 2, 3, 4, 8, 24)
 REPLACES = "evolt-small-wise"  # the default before a VTT: scored beside, where a record has it
+# (a candidate's "replaces" names another: the default it would replace)
 
 
 def from_arm(arm: str) -> dict:
@@ -90,6 +98,17 @@ CANDIDATES = {
     "vtt-r2n2-small": from_arm("vtt-r2n2"),
     # the same from the long comparison's vtt-r2n2-conv arm (the transposed-convolution head)
     "vtt-r2n2-conv-small": from_arm("vtt-r2n2-conv"),
+    # the shipped vtt-r2n2-conv-small trained on with one-view steps: the recipe draws 2-8 views a step, so
+    # the one-view case (half of issue 27's targets, and where it ties evolt-small) was never trained
+    "vtt-r2n2-conv-1v-small": {
+        **from_arm("vtt-r2n2-conv"), "init_from": "vtt-r2n2-conv-small", "steps": 8_000, "lr": 1e-4,
+        "train": {"n_views_range": (1, 8)}, "record": RESULTS / "vtt-r2n2-conv-1v-small.json",
+        "replaces": "vtt-r2n2-conv-small"},
+    # its control: the same steps and LR with the recipe's [2, 8] views
+    "vtt-r2n2-conv-2v-small": {
+        **from_arm("vtt-r2n2-conv"), "init_from": "vtt-r2n2-conv-small", "steps": 8_000, "lr": 1e-4,
+        "record": RESULTS / "vtt-r2n2-conv-2v-small.json",
+        "replaces": "vtt-r2n2-conv-small"},
 }
 
 
@@ -103,20 +122,22 @@ def cmd_data(args) -> int:
 
 
 def cmd_train(args) -> int:
+    from volt3d.checkpoint import PRETRAINED
     from volt3d.engine import train
     from volt3d.recipe import load_train_config
 
     c = CANDIDATES[args.name]
     if not (c["data"] / "ShapeNet.json").is_file():
         raise SystemExit(f"{c['data']}: no ShapeNet.json; make it: {c['data_command']}")
-    if not Path(c["init_from"]).exists() and c["init_from"] != "evolt-small":
+    if not Path(c["init_from"]).exists() and c["init_from"] not in PRETRAINED:
         raise SystemExit(f"{c['init_from']}: no checkpoint to start from; see this script's docstring")
     cfg = load_train_config(None, None, {
         **BASE, **c["model"], "data_root": str(c["data"]), "out_dir": str(args.run),
-        "init_from": str(c["init_from"]), "init_partial": c["init_partial"], "lr": args.lr,
-        "warmup_steps": args.warmup, "max_steps": args.steps or c["steps"],
-        "time_budget_minutes": args.minutes, "epochs": 10_000, "val_every": 10_000,
-        "val_every_steps": args.val_every, "val_views": 8, "ckpt_every_steps": 500})
+        "init_from": str(c["init_from"]), "init_partial": c["init_partial"],
+        "lr": args.lr or c.get("lr", 3e-4), "warmup_steps": args.warmup,
+        "max_steps": args.steps or c["steps"], "time_budget_minutes": args.minutes,
+        "epochs": 10_000, "val_every": 10_000, "val_every_steps": args.val_every, "val_views": 8,
+        "ckpt_every_steps": 500, **c.get("train", {})})
     print(f"training into {args.run} (load {load_avg()})", flush=True)
     train(cfg, resume=True, command="python " + " ".join(sys.argv))
     return 0
@@ -150,7 +171,8 @@ def cmd_report(args) -> int:
                          f"--per-category {FRESH_ARGS['per_category']} --seed {FRESH_ARGS['seed']}`")
     c, name = CANDIDATES[args.name], args.name
     # evolt-small: what issue 27's targets are against; evolt-small-wise: the default it would replace
-    models = {name: args.run / "checkpoints" / "best", "evolt-small": "evolt-small", REPLACES: REPLACES}
+    replaces = c.get("replaces", REPLACES)
+    models = {name: args.run / "checkpoints" / "best", "evolt-small": "evolt-small", replaces: replaces}
     if args.only and args.only not in models:
         raise SystemExit(f"--only {args.only}: not a model of this report; give one of {', '.join(models)}")
     record = load_record(c["record"])
@@ -183,19 +205,19 @@ def cmd_report(args) -> int:
             (job, prior_baselines(c["data"], eval_root=root)) for job, root in
             (("v2 test", V2), ("fresh objects", FRESH), ("real objects", REAL)))}
         save_record(c["record"], record)
-    print("\n".join(tables(record, name)))
+    print("\n".join(tables(record, name, replaces)))
     return 0
 
 
-def tables(record: dict, name: str) -> list[str]:
+def tables(record: dict, name: str, replaces: str = REPLACES) -> list[str]:
     """One table per set: IoU / F-Score@1 % per view count for each model, the gain, the priors."""
     lines = []
     a, b = (record["models"][n] for n in (name, "evolt-small"))
     for job in ("v2 test", "fresh objects", "real objects"):
         pri = record["priors"][job]
         others = [("evolt-small", b)]
-        if job in record["models"].get(REPLACES, {}):  # records before it was scored beside lack it
-            others.append((REPLACES, record["models"][REPLACES]))
+        if job in record["models"].get(replaces, {}):  # records before it was scored beside lack it
+            others.append((replaces, record["models"][replaces]))
         rows = [[n, *(f"{m[job][str(v)]['iou']:.3f} / {m[job][str(v)]['fscore']:.3f}" for v in VIEWS)]
                 for n, m in ((name, a), *others)]
         for other, m in others:
@@ -258,12 +280,13 @@ def main(argv: list[str] | None = None) -> int:
     t = sub.add_parser("train")
     t.add_argument("--steps", type=int, default=None, help="default: the candidate's (CANDIDATES)")
     t.add_argument("--minutes", type=float, default=None, help="stop cleanly after this many minutes")
-    t.add_argument("--lr", type=float, default=3e-4)
+    t.add_argument("--lr", type=float, default=None, help="default: the candidate's, else 3e-4")
     t.add_argument("--warmup", type=int, default=300)
     t.add_argument("--val-every", type=int, default=1000)
     r = sub.add_parser("report")
     r.add_argument("--fscore-objects", type=int, default=390, help="F-Score on the first N test objects")
-    r.add_argument("--only", help=f"score this model only (the candidate, evolt-small or {REPLACES});"
+    r.add_argument("--only", help=f"score this model only (the candidate, evolt-small or {REPLACES}, or the"
+                   " candidate's replaces);"
                    " no tables")
     sh = sub.add_parser("ship")
     for q in (t, r, sh):

@@ -25,7 +25,8 @@ PER_CATEGORY = 2  # test objects generated here, per category: 26 in all
 # Mean IoU of these 26 objects (generator v2) measured when the weights were shipped (2026-12-16): 0.7690
 # at 24 views, 0.6421 at 1 view (evolt-small-wise, the default of 2026-12-22: 0.7617 and 0.6314;
 # vtt-r2n2-small, the default of 2026-12-25 morning: 0.7841 and 0.6435; vtt-r2n2-conv-small, the default
-# since 2026-12-25 midday: 0.7843 and 0.6682); the floors leave a margin for other
+# of 2026-12-25 midday: 0.7843 and 0.6682; vtt-r2n2-conv-1v-small, the default since that afternoon: 0.7919
+# and 0.6947); the floors leave a margin for other
 # CPUs' bf16 rounding and Mesa versions.
 # The category mean shape scores 0.40 on the v2 test objects (docs/pretrained.md).
 IOU_FLOOR_24 = 0.70
@@ -99,10 +100,20 @@ def test_the_default_is_a_shipped_view_token_transformer():
     assert m["model"]["name"] == "vtt" and m["input_size"] == 64 and m["threshold_source"] == "val"
     assert m["pretrained"]["data"]["cameras"] == ["r2n2", "photo"] and m["pretrained"]["started_from"]["name"]
     assert volt3d.load().model.__class__.__name__ != volt3d.load("evolt-small").model.__class__.__name__
-    # the default it replaced (2026-12-25, morning to midday) stays loadable by name, another model
+    # the defaults before it stay loadable by name: vtt-r2n2-small (2026-12-25, morning), another model, and
+    # vtt-r2n2-conv-small (that midday), the same network, which the default was trained on from
     before = volt3d.load("vtt-r2n2-small")
     assert before.meta["pretrained"]["name"] == "vtt-r2n2-small" != volt3d.DEFAULT_MODEL
     assert before.meta["pretrained"]["recipe"]["overrides"] != m["pretrained"]["recipe"]["overrides"]
+    conv = volt3d.load("vtt-r2n2-conv-small")
+    assert conv.meta["pretrained"]["name"] == "vtt-r2n2-conv-small" != volt3d.DEFAULT_MODEL
+    assert conv.meta["pretrained"]["recipe"]["overrides"] == m["pretrained"]["recipe"]["overrides"]
+    assert m["pretrained"]["started_from"]["name"] == "vtt-r2n2-conv-small"
+    assert m["config"]["n_views_range"] == [1, 8] != conv.meta["config"]["n_views_range"]
+    from safetensors.torch import load_file
+
+    new, old = (load_file(checkpoint.resolve(n)[0]) for n in (volt3d.DEFAULT_MODEL, "vtt-r2n2-conv-small"))
+    assert new.keys() == old.keys() and any(not torch.equal(new[k], old[k]) for k in new)
 
 
 def test_evolt_small_wise_is_a_shipped_interpolation_of_two_shipped_models():

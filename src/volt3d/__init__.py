@@ -8,9 +8,9 @@ first use so that ``import volt3d`` stays light (no torch import).
 __version__ = "0.1.0"
 
 # The shipped model that reconstruct, app, evaluate, analyze and volt3d.load() use unless told otherwise
-# (docs/pretrained-vtt-r2n2.md; before 2026-12-25 evolt-small-wise); every shipped model stays loadable by
-# name (volt3d.checkpoint.PRETRAINED).
-DEFAULT_MODEL = "vtt-r2n2-conv-small"
+# (docs/pretrained-vtt-r2n2-conv-1v.md; before 2026-12-25 evolt-small-wise); every shipped model stays
+# loadable by name (volt3d.checkpoint.PRETRAINED).
+DEFAULT_MODEL = "vtt-r2n2-conv-1v-small"
 
 _LAZY = {"load": "volt3d.inference", "to_mesh": "volt3d.inference", "save": "volt3d.inference"}
 

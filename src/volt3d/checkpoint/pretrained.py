@@ -10,7 +10,8 @@ from volt3d.checkpoint.integrity import META, WEIGHTS
 
 # Models shipped inside the package, loaded by name wherever a checkpoint is taken (docs/pretrained.md).
 PRETRAINED_DIR = Path(__file__).resolve().parent.parent / "pretrained"
-PRETRAINED = ("evolt-small", "evolt-small-photo", "evolt-small-wise", "vtt-r2n2-small", "vtt-r2n2-conv-small")
+PRETRAINED = ("evolt-small", "evolt-small-photo", "evolt-small-wise", "vtt-r2n2-small", "vtt-r2n2-conv-small",
+              "vtt-r2n2-conv-1v-small")
 
 
 def pretrained_name(path: str | Path) -> str | None:
