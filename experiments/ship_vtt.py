@@ -86,6 +86,13 @@ def from_arm(arm: str) -> dict:
             "photo_cameras": {"command": "python experiments/photo_all.py data", "objects": "p-<id>"}}
 
 
+def trained_on(name: str, **train) -> dict:
+    """A candidate that starts from every tensor of the shipped vtt-r2n2-conv-small and trains 8,000 steps
+    more on its data at LR 1e-4, with ``train`` overriding the recipe; scored beside that model."""
+    return {**from_arm("vtt-r2n2-conv"), "init_from": "vtt-r2n2-conv-small", "steps": 8_000, "lr": 1e-4,
+            "train": train, "record": RESULTS / f"{name}.json", "replaces": "vtt-r2n2-conv-small"}
+
+
 # name -> the model, where it starts, the data it trains on, its steps and record
 CANDIDATES = {
     "vtt-small": {
@@ -100,15 +107,9 @@ CANDIDATES = {
     "vtt-r2n2-conv-small": from_arm("vtt-r2n2-conv"),
     # the shipped vtt-r2n2-conv-small trained on with one-view steps: the recipe draws 2-8 views a step, so
     # the one-view case (half of issue 27's targets, and where it ties evolt-small) was never trained
-    "vtt-r2n2-conv-1v-small": {
-        **from_arm("vtt-r2n2-conv"), "init_from": "vtt-r2n2-conv-small", "steps": 8_000, "lr": 1e-4,
-        "train": {"n_views_range": (1, 8)}, "record": RESULTS / "vtt-r2n2-conv-1v-small.json",
-        "replaces": "vtt-r2n2-conv-small"},
+    "vtt-r2n2-conv-1v-small": trained_on("vtt-r2n2-conv-1v-small", n_views_range=(1, 8)),
     # its control: the same steps and LR with the recipe's [2, 8] views
-    "vtt-r2n2-conv-2v-small": {
-        **from_arm("vtt-r2n2-conv"), "init_from": "vtt-r2n2-conv-small", "steps": 8_000, "lr": 1e-4,
-        "record": RESULTS / "vtt-r2n2-conv-2v-small.json",
-        "replaces": "vtt-r2n2-conv-small"},
+    "vtt-r2n2-conv-2v-small": trained_on("vtt-r2n2-conv-2v-small"),
 }
 
 
